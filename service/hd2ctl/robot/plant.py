@@ -5,8 +5,8 @@ This module is the far side of the link. Nothing in ``hd2ctl.identification`` or
 
 The plant integrates with classic RK4 on its own fine step ``h`` (default 0.1 ms), whatever
 sample time the caller asks for; the input is held constant over a call to :meth:`step`.
-The right-hand side is written with plain floats: for a 7-state model that is several times
-faster than small numpy arrays (tests/bench/bench_core.py measures it).
+The right-hand side and the integrator are compiled kernels (hd2ctl._jit): a 1 ms step of
+ten RK4 substeps costs about a microsecond (tests/bench/bench_core.py measures it).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from hd2ctl._jit import kernel
 from hd2ctl.types import N_INPUTS, N_STATES, FloatArray, Geometry
 
 
@@ -62,7 +63,9 @@ class PlantParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise PlantConfigError(f"plant parameter {f.name!r} must be a number, got {value!r}")
+                raise PlantConfigError(
+                    f"plant parameter {f.name!r} must be a number, got {value!r}"
+                )
             if not (math.isfinite(value) and value > 0):
                 raise PlantConfigError(
                     f"plant parameter {f.name!r} must be positive and finite, got {value!r}"
@@ -179,54 +182,73 @@ class SensorModel:
         )
 
 
-def _coefficients(p: PlantParams) -> tuple[float, ...]:
+def _coefficients(p: PlantParams) -> FloatArray:
     """Constants of the right-hand side, computed once per parameter set."""
     m11, m12 = p._m11_m12()
     det = m11 * m11 - m12 * m12
-    return (
-        0.5 * p.r,  # r/2
-        p.r / (2.0 * p.R),  # r/(2R)
-        m11 / det,  # (M^-1)_11 = (M^-1)_22
-        -m12 / det,  # (M^-1)_12 = (M^-1)_21
-        p.d,
-        p.k_t,
-        1.0 / p.L_a,
-        p.R_a,
-        p.k_b,
+    return np.array(
+        [
+            0.5 * p.r,  # r/2
+            p.r / (2.0 * p.R),  # r/(2R)
+            m11 / det,  # (M^-1)_11 = (M^-1)_22
+            -m12 / det,  # (M^-1)_12 = (M^-1)_21
+            p.d,
+            p.k_t,
+            1.0 / p.L_a,
+            p.R_a,
+            p.k_b,
+        ]
     )
 
 
+@kernel
 def _rhs(
-    s: tuple[float, ...], u1: float, u2: float, t1: float, t2: float, c: tuple[float, ...]
-) -> tuple[float, ...]:
-    """d/dt of the state (eq. 1-3); s = (x, y, theta, v1, v2, i1, i2)."""
+    s: FloatArray, u1: float, u2: float, t1: float, t2: float, c: FloatArray, out: FloatArray
+) -> None:
+    """out = d/dt of the state s = (x, y, theta, v1, v2, i1, i2)  (eq. 1-3)."""
     half_r, r_2R, mi11, mi12, d, k_t, inv_L, R_a, k_b = c
-    _, _, th, v1, v2, i1, i2 = s
+    th, v1, v2, i1, i2 = s[2], s[3], s[4], s[5], s[6]
     lin = half_r * (v1 + v2)
     a1 = -d * v1 - t1 + k_t * i1  # -D chi2 - tau_d + k_t chi3 (right)
     a2 = -d * v2 - t2 + k_t * i2  # (left)
-    return (
-        lin * math.cos(th),  # x'
-        lin * math.sin(th),  # y'
-        r_2R * (v1 - v2),  # theta'
-        mi11 * a1 + mi12 * a2,  # v1' = (M^-1 a)_1
-        mi12 * a1 + mi11 * a2,  # v2'
-        inv_L * (u1 - R_a * i1 - k_b * v1),  # i1' = (u1 - R_a i1 - k_b v1) / L_a
-        inv_L * (u2 - R_a * i2 - k_b * v2),  # i2'
-    )
+    out[0] = lin * np.cos(th)  # x'
+    out[1] = lin * np.sin(th)  # y'
+    out[2] = r_2R * (v1 - v2)  # theta'
+    out[3] = mi11 * a1 + mi12 * a2  # v1' = (M^-1 a)_1
+    out[4] = mi12 * a1 + mi11 * a2  # v2'
+    out[5] = inv_L * (u1 - R_a * i1 - k_b * v1)  # i1' = (u1 - R_a i1 - k_b v1) / L_a
+    out[6] = inv_L * (u2 - R_a * i2 - k_b * v2)  # i2'
 
 
-def _rk4(
-    s: tuple[float, ...], h: float, u1: float, u2: float, t1: float, t2: float, c: tuple[float, ...]
-) -> tuple[float, ...]:
-    k1 = _rhs(s, u1, u2, t1, t2, c)
-    k2 = _rhs(tuple(a + 0.5 * h * b for a, b in zip(s, k1, strict=True)), u1, u2, t1, t2, c)
-    k3 = _rhs(tuple(a + 0.5 * h * b for a, b in zip(s, k2, strict=True)), u1, u2, t1, t2, c)
-    k4 = _rhs(tuple(a + h * b for a, b in zip(s, k3, strict=True)), u1, u2, t1, t2, c)
-    return tuple(
-        a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
-    )
+@kernel
+def _integrate(
+    s: FloatArray, t: float, n: int, h: float, u1: float, u2: float, dist: FloatArray, c: FloatArray
+) -> float:
+    """n classic RK4 steps of size h from time t, in place on s; returns the new time.
+
+    dist = (c1, c2, a1, a2, f_hz, start_s): tau_d(t) of :class:`DisturbanceTorque`, held
+    over each substep.
+    """
+    k1, k2, k3, k4, tmp = (np.empty(7), np.empty(7), np.empty(7), np.empty(7), np.empty(7))
+    for _ in range(n):
+        t1 = t2 = 0.0
+        if t >= dist[5]:
+            sn = np.sin(2.0 * np.pi * dist[4] * (t - dist[5]))
+            t1, t2 = dist[0] + dist[2] * sn, dist[1] + dist[3] * sn
+        _rhs(s, u1, u2, t1, t2, c, k1)
+        for j in range(7):
+            tmp[j] = s[j] + 0.5 * h * k1[j]
+        _rhs(tmp, u1, u2, t1, t2, c, k2)
+        for j in range(7):
+            tmp[j] = s[j] + 0.5 * h * k2[j]
+        _rhs(tmp, u1, u2, t1, t2, c, k3)
+        for j in range(7):
+            tmp[j] = s[j] + h * k3[j]
+        _rhs(tmp, u1, u2, t1, t2, c, k4)
+        for j in range(7):
+            s[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        t += h
+    return t
 
 
 class TrackedRobotPlant:
@@ -258,10 +280,12 @@ class TrackedRobotPlant:
         state = np.zeros(N_STATES) if x0 is None else np.asarray(x0, dtype=np.float64)
         if state.shape != (N_STATES,) or not np.isfinite(state).all():
             raise ValueError("x0 must be 7 finite numbers")
-        self._s: tuple[float, ...] = tuple(float(v) for v in state)
+        self._s = state.copy()
         self._t = 0.0
         self._h = fine_step
         self._disturbance = disturbance
+        dd = disturbance or DisturbanceTorque()
+        self._dist = np.array([*dd.constant, *dd.amplitude, dd.frequency_hz, dd.start_s])
         self._change = parameter_change
         self._saturate = saturate
         self._u_applied = (0.0, 0.0)
@@ -277,7 +301,7 @@ class TrackedRobotPlant:
 
     @property
     def x(self) -> FloatArray:
-        return np.array(self._s)
+        return self._s.copy()
 
     @property
     def u_applied(self) -> FloatArray:
@@ -297,18 +321,21 @@ class TrackedRobotPlant:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be positive, got {dt}")
         ua = self.saturate(u)
-        u1, u2 = float(ua[0]), float(ua[1])
-        self._u_applied = (u1, u2)
+        self._u_applied = (float(ua[0]), float(ua[1]))
         n = max(1, math.ceil(dt / self._h - 1e-9))
         h = dt / n
-        s, t = self._s, self._t
-        for _ in range(n):
-            if self._change is not None and t >= self._change.at_s - 1e-12:
-                self._params = self._change.params
-                self._coef = _coefficients(self._params)
-                self._change = None
-            t1, t2 = self._disturbance.at(t) if self._disturbance else (0.0, 0.0)
-            s = _rk4(s, h, u1, u2, t1, t2, self._coef)
-            t += h
-        self._s, self._t = s, t
-        return np.array(s)
+        if self._change is not None and self._t + dt > self._change.at_s - 1e-12:
+            before = min(n, max(0, math.ceil((self._change.at_s - self._t) / h - 1e-9)))
+            self._advance(before, h, ua)
+            self._params = self._change.params
+            self._coef = _coefficients(self._params)
+            self._change = None
+            n -= before
+        self._advance(n, h, ua)
+        return self._s.copy()
+
+    def _advance(self, n: int, h: float, ua: FloatArray) -> None:
+        if n > 0:
+            self._t = _integrate(
+                self._s, self._t, n, h, float(ua[0]), float(ua[1]), self._dist, self._coef
+            )

@@ -1,0 +1,171 @@
+"""Decoupled extended Kalman filter training of the RHONN weights (docs/method.md §3, eq. 9-12).
+
+Each neuron i has its own weight vector w_i, covariance P_i, and scalars R_i, eta_i; Q_i is
+diagonal. The output of a neuron is scalar, so the innovation covariance is a scalar and
+M_i is a division, not a matrix inverse.
+
+Shapes (n neurons, L weights each, padded to a common L):
+    W (n, L), P (n, L, L), H (n, L), e (n,), Q (n, L), R (n,), eta (n,), mask (n, L)
+
+Padded entries have H = 0, Q = 0 and P0 = 0, so they never move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from hd2ctl._jit import kernel
+from hd2ctl.types import FloatArray
+
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class EkfParams:
+    """Training parameters of one neuron (or of all, when one is given).
+
+    p0: initial covariance diagonal P_i(0); q: process noise diagonal Q_i; r: measurement
+    noise R_i; eta: learning rate eta_i. p_max bounds the diagonal of P (guard, eq. 12b);
+    w_max bounds |w| (a neuron beyond it is diverging and is reset).
+    """
+
+    p0: float = 100.0
+    q: float = 1.0
+    r: float = 1.0
+    eta: float = 1.0
+    p_max: float = 1e4
+    w_max: float = 1e6
+
+    def __post_init__(self) -> None:
+        for name in ("p0", "r", "eta", "p_max", "w_max"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"EKF {name} must be positive and finite, got {value}")
+        if not (np.isfinite(self.q) and self.q >= 0):
+            raise ValueError(f"EKF q must be non-negative and finite, got {self.q}")
+        if self.p0 > self.p_max:
+            raise ValueError(f"EKF p0 ({self.p0}) must not exceed p_max ({self.p_max})")
+
+
+@kernel
+def ekf_update(
+    W: FloatArray,
+    P: FloatArray,
+    H: FloatArray,
+    e: FloatArray,
+    Q: FloatArray,
+    R: FloatArray,
+    eta: FloatArray,
+    p_max: FloatArray,
+    w_max: FloatArray,
+    bad: BoolArray,
+) -> None:
+    """One decoupled EKF step of every neuron, in place on W and P, with the guards.
+
+    bad[i] is set when neuron i must be reset (non-finite, |w| > w_max, or P lost its
+    positive diagonal); its W, P are then left for the caller to re-initialise.
+    """
+    n, L = W.shape
+    PH = np.empty(L)
+    for i in range(n):
+        for a in range(L):  # PH = P_i H_i
+            acc = 0.0
+            for b in range(L):
+                acc += P[i, a, b] * H[i, b]
+            PH[a] = acc
+        hph = 0.0
+        for a in range(L):
+            hph += H[i, a] * PH[a]
+        M = 1.0 / (R[i] + hph)  # eq. 9:  M_i = [R_i + H_i^T P_i H_i]^-1
+        ok = np.isfinite(M)
+        wmax = 0.0
+        for a in range(L):
+            K = PH[a] * M  # eq. 10: K_i = P_i H_i M_i
+            W[i, a] += eta[i] * K * e[i]  # eq. 11: w_i(k+1) = w_i(k) + eta_i K_i e_i(k)
+            wmax = max(wmax, abs(W[i, a]))
+            ok = ok and np.isfinite(W[i, a])
+        dmax = 0.0
+        for a in range(L):
+            for b in range(a, L):  # eq. 12: P_i(k+1) = P_i - K_i H_i^T P_i + Q_i, symmetric
+                pab = 0.5 * (P[i, a, b] + P[i, b, a]) - M * PH[a] * PH[b]  # eq. 12a
+                P[i, a, b] = pab
+                P[i, b, a] = pab
+            P[i, a, a] += Q[i, a]
+            dmax = max(dmax, P[i, a, a])
+            ok = ok and np.isfinite(P[i, a, a]) and P[i, a, a] >= 0.0
+            ok = ok and not (Q[i, a] > 0.0 and P[i, a, a] <= 0.0)
+        if dmax > p_max[i]:  # eq. 12b: bound P (a scaling keeps it positive definite)
+            s = p_max[i] / dmax
+            for a in range(L):
+                for b in range(L):
+                    P[i, a, b] *= s
+        bad[i] = not (ok and np.isfinite(dmax) and wmax <= w_max[i])
+
+
+class DecoupledEkf:
+    """The stateful trainer: weights, covariances, numeric guards, and their counters.
+
+    Guards (docs/method.md §3.2), applied at every step:
+      * P is kept exactly symmetric (eq. 12a);
+      * a neuron whose largest diagonal entry of P exceeds p_max has its P scaled to it (12b);
+      * a neuron with a non-finite weight or covariance, a non-positive diagonal of P, or a
+        weight beyond w_max is reset (fresh random weights, P = P0) and counted.
+    """
+
+    def __init__(
+        self,
+        mask: BoolArray,
+        params: EkfParams | list[EkfParams],
+        rng: np.random.Generator,
+        *,
+        w_init_scale: float = 0.1,
+    ) -> None:
+        n, L = mask.shape
+        per = params if isinstance(params, list) else [params] * n
+        if len(per) != n:
+            raise ValueError(f"need {n} EkfParams, got {len(per)}")
+        self._mask = mask.copy()
+        self._rng = rng
+        self._w_init_scale = w_init_scale
+        self.params = tuple(per)
+        self.Q = np.array([p.q for p in per])[:, None] * mask
+        self.R = np.array([p.r for p in per])
+        self.eta = np.array([p.eta for p in per])
+        self._p0 = np.array([p.p0 for p in per])
+        self._p_max = np.array([p.p_max for p in per])
+        self._w_max = np.array([p.w_max for p in per])
+        self.W = np.zeros((n, L))
+        self.P = np.zeros((n, L, L))
+        self._bad = np.zeros(n, dtype=np.bool_)
+        self.resets = np.zeros(n, dtype=np.int64)  # guard resets per neuron
+        for i in range(n):
+            self._init_neuron(i)
+
+    @property
+    def n_neurons(self) -> int:
+        return int(self._mask.shape[0])
+
+    def _init_neuron(self, i: int) -> None:
+        m = self._mask[i]
+        self.W[i] = np.where(m, self._rng.uniform(-1.0, 1.0, m.shape) * self._w_init_scale, 0.0)
+        self.P[i] = np.diag(np.where(m, self._p0[i], 0.0))
+
+    def reset(self) -> None:
+        """Start training afresh (random weights, P0) without touching the counters."""
+        for i in range(self.n_neurons):
+            self._init_neuron(i)
+
+    def update(self, H: FloatArray, e: FloatArray) -> BoolArray:
+        """Train every neuron on regressors H (n, L) and errors e (n,); returns those reset."""
+        ekf_update(
+            self.W, self.P, H, e, self.Q, self.R, self.eta, self._p_max, self._w_max, self._bad
+        )
+        bad = self._bad.copy()
+        if bad.any():
+            for i in np.flatnonzero(bad):
+                self._init_neuron(int(i))
+            self.resets += bad
+        return bad

@@ -1,0 +1,459 @@
+"""Series-parallel RHONN identifier of the tracked robot (docs/method.md §2, eq. 4-8).
+
+For each state i (n = 7 neurons), with the measured state x(k) and the input u(k):
+
+    xhat_i(k+1) = w_i^T z_i(x(k-l)) + [G_x(x(k-l)) x(k-l) + G_u u(k)]_i          (eq. 4)
+
+z_i holds the high-order terms (products of sigmoids, optionally times a measured state) and
+is trained online by the decoupled EKF; the bracket is the FIXED part (weights wbar_i): it
+couples each block to the next block's state or to the input, so the identified model keeps
+the block-controllable form the controller needs. l >= 0 is the delay of the time-delay
+variant (eq. 5); l = 0 is the plain series-parallel model.
+
+The whole structure is declared once, in :func:`default_structure`. The identifier is told the
+geometry (r, R), the sample time T and the sign structure of the inputs; it never reads any
+other plant parameter (it cannot: this package does not import ``hd2ctl.robot``).
+
+Shapes: n = 7 neurons, L = max terms per neuron (padded), F = max factors per term.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from hd2ctl._jit import kernel
+from hd2ctl.identification.ekf import DecoupledEkf, EkfParams
+from hd2ctl.types import (
+    I1,
+    I2,
+    N_INPUTS,
+    N_STATES,
+    STATE_NAMES,
+    THETA,
+    V1,
+    V2,
+    FloatArray,
+    Geometry,
+    X,
+    Y,
+)
+
+IntArray = npt.NDArray[np.intp]
+_F = 3  # factors per term at most (e.g. x_j S(x_a) S(x_b))
+_ZERO, _ONE, _SIG, _LIN = 0, 1, 2, 2 + N_STATES  # layout of the factor table, see _factors()
+
+
+def sigmoid(x: FloatArray | float, beta: float = 1.0) -> FloatArray:
+    """S(x) = 1 / (1 + exp(-beta x))  (eq. 6), elementwise."""
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * beta * np.asarray(x))))  # overflow-free form
+
+
+@kernel
+def _evaluate(
+    xd: FloatArray,
+    beta: float,
+    ia: IntArray,
+    ib: IntArray,
+    ic: IntArray,
+    W: FloatArray,
+    G_const: FloatArray,
+    G_cos: FloatArray,
+    G_sin: FloatArray,
+    fac: FloatArray,
+    Z: FloatArray,
+    f: FloatArray,
+    G: FloatArray,
+    drift: FloatArray,
+) -> None:
+    """Fill Z (n, L), f (n,), G (n, 9) and drift (n,) at the delayed state xd (eq. 4, 6-8)."""
+    n_x = xd.shape[0]
+    fac[_ZERO] = 0.0
+    fac[_ONE] = 1.0
+    for j in range(n_x):
+        fac[_SIG + j] = 0.5 * (1.0 + np.tanh(0.5 * beta * xd[j]))  # eq. 6: S(x_j)
+        fac[_LIN + j] = xd[j]
+    n, L = Z.shape
+    for i in range(n):
+        acc = 0.0
+        for t in range(L):
+            z = fac[ia[i, t]] * fac[ib[i, t]] * fac[ic[i, t]]  # eq. 7: the high-order term
+            Z[i, t] = z
+            acc += W[i, t] * z
+        f[i] = acc  # w_i^T z_i
+    cth, sth = np.cos(xd[THETA]), np.sin(xd[THETA])
+    for i in range(n):  # eq. 8: the fixed couplings, G = G_const + cos(theta) G_cos + ...
+        acc = f[i]
+        for col in range(G.shape[1]):
+            g = G_const[i, col] + cth * G_cos[i, col] + sth * G_sin[i, col]
+            G[i, col] = g
+            if col < n_x:
+                acc += g * xd[col]
+        drift[i] = acc
+
+
+@dataclass(frozen=True, slots=True)
+class Term:
+    """One high-order term: x_linear * prod_j S(x_j) over ``sigmoids`` (eq. 7).
+
+    A state index repeated in ``sigmoids`` raises that sigmoid to a power. ``Term()`` is the
+    bias 1; ``Term(linear=j)`` is the measured state x_j itself.
+    """
+
+    sigmoids: tuple[int, ...] = ()
+    linear: int | None = None
+
+    def __post_init__(self) -> None:
+        n_factors = len(self.sigmoids) + (self.linear is not None)
+        if n_factors > _F:
+            raise ValueError(f"a term has at most {_F} factors, got {n_factors}")
+        for j in (*self.sigmoids, *(() if self.linear is None else (self.linear,))):
+            if not 0 <= j < N_STATES:
+                raise ValueError(f"state index {j} out of range")
+
+    def label(self) -> str:
+        parts = [f"S({STATE_NAMES[j]})" for j in self.sigmoids]
+        if self.linear is not None:
+            parts.insert(0, STATE_NAMES[self.linear])
+        return " ".join(parts) if parts else "1"
+
+
+@dataclass(frozen=True, slots=True)
+class Coupling:
+    """One fixed weight wbar: ``weight * [cos|sin](theta) * source[index]`` (eq. 8).
+
+    source "state" multiplies the measured state x_index (the next block's state); source
+    "input" multiplies u_index. ``trig`` multiplies by cos(theta) or sin(theta) for the
+    kinematic block (the only place the geometry enters).
+    """
+
+    source: Literal["state", "input"]
+    index: int
+    weight: float
+    trig: Literal["", "cos", "sin"] = ""
+
+
+@dataclass(frozen=True, slots=True)
+class NeuronSpec:
+    """Neuron i: the state it identifies, its trained terms z_i and its fixed couplings."""
+
+    state: int
+    terms: tuple[Term, ...]
+    couplings: tuple[Coupling, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class RhonnStructure:
+    """The identifier's structure: one neuron per state, the sigmoid slope beta."""
+
+    neurons: tuple[NeuronSpec, ...]
+    beta: float = 1.0
+
+    def __post_init__(self) -> None:
+        if tuple(nr.state for nr in self.neurons) != tuple(range(N_STATES)):
+            raise ValueError("the structure needs one neuron per state, in state order")
+
+    def describe(self) -> str:
+        """A human-readable table of the structure (used in docs/method.md)."""
+        lines = []
+        for nr in self.neurons:
+            z = ", ".join(t.label() for t in nr.terms)
+            fixed = " + ".join(
+                f"{c.weight:.4g}{' ' + c.trig + '(theta)' if c.trig else ''} "
+                f"{STATE_NAMES[c.index] if c.source == 'state' else 'u' + str(c.index + 1)}"
+                for c in nr.couplings
+            )
+            lines.append(f"{STATE_NAMES[nr.state]:>5}: z = [{z}]; fixed: {fixed or '-'}")
+        return "\n".join(lines)
+
+
+def default_structure(geometry: Geometry, T: float) -> RhonnStructure:
+    """The RHONN used everywhere in hd2ctl (docs/method.md §2.2, table 1).
+
+    Pose neurons know the kinematics through the geometry (r, R) and T; the velocity neurons
+    carry a fixed weight 50 T on their own motor current, the current neurons 500 T on their
+    own voltage: only the input *sign structure* and the sample time, no plant parameter.
+    """
+    if not (T > 0 and math.isfinite(T)):
+        raise ValueError(f"sample time T must be positive, got {T}")
+    r, R = geometry.r, geometry.R
+    a = T * r / 2.0  # T r/2
+    b = T * r / (2.0 * R)  # T r/(2R)
+    w_v, w_i = 50.0 * T, 500.0 * T
+
+    def pose(j: int, couplings: tuple[Coupling, ...]) -> NeuronSpec:
+        # x_j(k+1) = x_j(k) + (kinematics, known geometry) + w^T z: the trained part only
+        # learns the residual of the Euler step (acceleration, slip)
+        terms = (Term((j,)), Term((V1,)), Term((V2,)), Term())
+        return NeuronSpec(j, terms, (Coupling("state", j, 1.0), *couplings))
+
+    def speed(j: int, other: int, current: int) -> NeuronSpec:
+        terms = (Term((j,)), Term((j, other)), Term((other,)), Term(), Term(linear=j))
+        return NeuronSpec(j, terms, (Coupling("state", current, w_v),))
+
+    def current(j: int, speed_j: int, u: int) -> NeuronSpec:
+        terms = (Term((j,)), Term((speed_j,)), Term((j, speed_j)), Term(), Term(linear=j))
+        return NeuronSpec(j, terms, (Coupling("input", u, w_i),))
+
+    return RhonnStructure(
+        neurons=(
+            pose(X, (Coupling("state", V1, a, "cos"), Coupling("state", V2, a, "cos"))),
+            pose(Y, (Coupling("state", V1, a, "sin"), Coupling("state", V2, a, "sin"))),
+            pose(THETA, (Coupling("state", V1, b), Coupling("state", V2, -b))),
+            speed(V1, V2, I1),
+            speed(V2, V1, I2),
+            current(I1, V1, 0),
+            current(I2, V2, 1),
+        )
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class IdentifiedModel:
+    """The identified one-step model at tick k, affine in the input (eq. 13):
+
+        xhat(k+1) = f + G_x x + G_u u
+
+    f (7,) the trained part w_i^T z_i; G_x (7, 7) and G_u (7, 2) the fixed couplings, all
+    evaluated at x = x(k - l), the (delayed) state the identifier regressed on.
+    """
+
+    f: FloatArray
+    G_x: FloatArray
+    G_u: FloatArray
+    x: FloatArray
+    drift: FloatArray  # f + G_x x: the part of xhat(k+1) that does not depend on u, (7,)
+
+    def predict(self, u: FloatArray) -> FloatArray:
+        """xhat(k+1) = drift + G_u u  (eq. 4), (7,)."""
+        return np.asarray(self.drift + self.G_u @ u)
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What :meth:`RhonnIdentifier.observe` did with one sample.
+
+    x_used: the state the identifier continues from (the measurement, or its own prediction
+    when the sample was missing or non-finite). error: e(k) = x(k) - xhat(k) (NaN when not
+    trained). trained: whether the EKF step ran. reset: neurons reset by the guards.
+    """
+
+    x_used: FloatArray
+    error: FloatArray
+    trained: bool
+    measured: bool
+    reset: tuple[int, ...] = ()
+
+
+@dataclass(slots=True)
+class IdentifierCounters:
+    steps: int = 0
+    trained: int = 0
+    missing: int = 0  # no sample this tick (lost telemetry): ran on the prediction
+    non_finite: int = 0  # a sample with NaN/inf: counted, ran on the prediction
+    untrained_after_gap: int = 0  # a measured sample whose regressor came from a prediction
+    resets: list[int] = field(default_factory=lambda: [0] * N_STATES)
+
+
+class RhonnIdentifier:
+    """Online RHONN identifier with decoupled EKF training.
+
+    Per tick k, in this order:
+        obs = ident.observe(x_k)     # train on x(k) (eq. 9-12), None when the sample is lost
+        model = ident.model()        # f, G at x(k - l): what the controller designs on
+        xhat = ident.predict(u_k)    # xhat(k+1) (eq. 4), kept for the next training step
+
+    Non-finite samples are counted and skipped (treated as missing), never trained on, and
+    never propagated into the weights. Training runs only on pairs where both the regressor
+    state and the target were measured.
+    """
+
+    def __init__(
+        self,
+        structure: RhonnStructure,
+        ekf: EkfParams | list[EkfParams] | None = None,
+        *,
+        delay: int = 0,
+        seed: int = 0,
+    ) -> None:
+        if delay < 0:
+            raise ValueError(f"delay l must be >= 0, got {delay}")
+        self.structure = structure
+        self._beta = structure.beta
+        self._build_tables(structure)
+        self._ekf = DecoupledEkf(self._mask, ekf or EkfParams(), np.random.default_rng(seed))
+        self._delay = delay
+        self.counters = IdentifierCounters()
+        self._clear_history()
+
+    # --- structure -> index tables (done once) ---------------------------------------------
+    def _build_tables(self, s: RhonnStructure) -> None:
+        L = max(len(nr.terms) for nr in s.neurons)
+        idx = np.full((N_STATES, L, _F), _ONE, dtype=np.intp)
+        idx[:, :, 0] = _ZERO  # padded terms evaluate to 0
+        mask = np.zeros((N_STATES, L), dtype=bool)
+        g = {k: np.zeros((N_STATES, N_STATES + N_INPUTS)) for k in ("", "cos", "sin")}
+        for nr in s.neurons:
+            for t, term in enumerate(nr.terms):
+                factors = [_SIG + j for j in term.sigmoids]
+                if term.linear is not None:
+                    factors.append(_LIN + term.linear)
+                factors += [_ONE] * (_F - len(factors))
+                idx[nr.state, t] = factors
+                mask[nr.state, t] = True
+            for c in nr.couplings:
+                col = c.index if c.source == "state" else N_STATES + c.index
+                g[c.trig][nr.state, col] += c.weight
+        self._idx = (idx[:, :, 0], idx[:, :, 1], idx[:, :, 2])
+        self._mask = mask
+        self._G_const, self._G_cos, self._G_sin = g[""], g["cos"], g["sin"]
+        self._factors = np.zeros(_LIN + N_STATES)
+        self._factors[_ONE] = 1.0
+
+    def _clear_history(self) -> None:
+        self._history: deque[FloatArray] = deque(maxlen=self._delay + 1)  # x_used(k-l..k)
+        self._measured: deque[bool] = deque(maxlen=self._delay + 1)  # was it measured?
+        self._xhat: FloatArray | None = None  # xhat(k) predicted at k-1
+        self._H: FloatArray | None = None  # regressor that produced xhat(k)
+        self._regressor_measured = False
+        self._model: IdentifiedModel | None = None
+        self._Z: FloatArray | None = None
+
+    # --- public API -------------------------------------------------------------------------
+    @property
+    def delay(self) -> int:
+        return self._delay
+
+    @delay.setter
+    def delay(self, l: int) -> None:  # noqa: E741 - the paper's symbol
+        if l < 0:
+            raise ValueError(f"delay l must be >= 0, got {l}")
+        if l != self._delay:
+            self._delay = l
+            self._history = deque(self._history, maxlen=l + 1)
+            self._measured = deque(self._measured, maxlen=l + 1)
+
+    @property
+    def weights(self) -> FloatArray:
+        """Trained weights W, (7, L), padded with zeros."""
+        return self._ekf.W.copy()
+
+    @property
+    def covariance(self) -> FloatArray:
+        return self._ekf.P.copy()
+
+    @property
+    def ekf(self) -> DecoupledEkf:
+        return self._ekf
+
+    @property
+    def prediction(self) -> FloatArray | None:
+        """xhat(k+1) from the last :meth:`predict`, or None before the first."""
+        return None if self._xhat is None else self._xhat.copy()
+
+    def reset(self) -> None:
+        """Forget the weights (fresh random draw) and the history; counters are kept."""
+        self._ekf.reset()
+        self._clear_history()
+
+    def observe(self, x: npt.ArrayLike | None) -> Observation:
+        """Take the sample x(k) (or None), train on it when possible, and set the regressors."""
+        c = self.counters
+        c.steps += 1
+        meas: FloatArray | None = None
+        if x is not None:
+            arr = np.asarray(x, dtype=np.float64)
+            if arr.shape != (N_STATES,):
+                raise ValueError(f"a measurement has shape ({N_STATES},), got {arr.shape}")
+            if np.isfinite(arr).all():
+                meas = arr
+            else:
+                c.non_finite += 1
+        else:
+            c.missing += 1
+
+        error = np.full(N_STATES, np.nan)
+        trained = False
+        reset: tuple[int, ...] = ()
+        if meas is not None and self._xhat is not None and self._H is not None:
+            error = meas - self._xhat  # e_i(k) = x_i(k) - xhat_i(k)
+            if self._regressor_measured:
+                bad = self._ekf.update(self._H, error)
+                trained = True
+                c.trained += 1
+                if bad.any():
+                    reset = tuple(int(i) for i in np.flatnonzero(bad))
+                    for i in reset:
+                        c.resets[i] += 1
+            else:
+                c.untrained_after_gap += 1
+
+        if meas is not None:
+            x_used = meas
+        elif self._xhat is not None:
+            x_used = self._xhat
+        elif self._history:
+            x_used = self._history[-1]
+        else:
+            x_used = np.zeros(N_STATES)
+        self._history.append(x_used)
+        self._measured.append(meas is not None)
+        # the regressor is x(k - l): train on its prediction only if that state was measured
+        self._regressor_measured = self._measured[0] and len(self._measured) == self._delay + 1
+        self._model = None
+        self._Z = None
+        return Observation(x_used.copy(), error, trained, meas is not None, reset)
+
+    def model(self) -> IdentifiedModel:
+        """The identified affine model at this tick (needs :meth:`observe` first)."""
+        if self._model is None:
+            if not self._history:
+                raise RuntimeError("observe() must be called before model()")
+            xd = self._history[0]  # x(k - l)
+            n, L = self._mask.shape
+            Z, f, G, drift = (
+                np.empty((n, L)),
+                np.empty(n),
+                np.empty(self._G_const.shape),
+                np.empty(n),
+            )
+            a, b, c = self._idx
+            _evaluate(
+                xd,
+                self._beta,
+                a,
+                b,
+                c,
+                self._ekf.W,
+                self._G_const,
+                self._G_cos,
+                self._G_sin,
+                self._factors,
+                Z,
+                f,
+                G,
+                drift,
+            )
+            self._Z = Z
+            self._model = IdentifiedModel(f, G[:, :N_STATES], G[:, N_STATES:], xd, drift)
+        return self._model
+
+    def predict(self, u: npt.ArrayLike) -> FloatArray:
+        """xhat(k+1) for the input u(k) that is being applied (eq. 4); kept for training."""
+        m = self.model()
+        uu = np.asarray(u, dtype=np.float64).reshape(N_INPUTS)
+        if not np.isfinite(uu).all():
+            raise ValueError(f"the input u must be finite, got {uu.tolist()}")
+        self._xhat = m.predict(uu)
+        self._H = self._Z
+        return self._xhat.copy()
+
+    def step(self, x: npt.ArrayLike | None, u: npt.ArrayLike) -> tuple[Observation, FloatArray]:
+        """observe(x) then predict(u): one tick when the input does not depend on the model."""
+        obs = self.observe(x)
+        return obs, self.predict(u)

@@ -1,0 +1,573 @@
+"""Link quality seen from the laptop: latency, loss, jitter, staleness, state (docs/link.md §1-2).
+
+:class:`LinkMonitor` is pure: it does no I/O and reads no clock; every method takes ``now``,
+the laptop's monotonic time in seconds (the same clock as the timestamps the laptop writes into
+its own packets). The transport (:mod:`hd2ctl.link.udp`) feeds it; anyone may read
+:meth:`LinkMonitor.snapshot`.
+
+Definitions (all times in seconds, fractions in [0, 1]):
+
+* round-trip time of a telemetry packet: ``rtt = t_arrival - t_sent(echoed command) - hold``,
+  where the robot echoes the laptop's send timestamp of the last command it received and the
+  time ``hold`` it kept it before sending this telemetry. No clock synchronisation is needed.
+* one-way delay estimate: ``median(rtt) / 2`` over the window (assumes a symmetric link).
+* downlink loss: from gaps in the telemetry sequence numbers (RFC 3550 §6.4.1 "cumulative number
+  of packets lost"): expected = highest - first + 1, lost = expected - received; a late packet
+  fills its gap. The window variant sums the gaps and arrivals of the last ``window_s``.
+* uplink loss: the robot counts commands received and commands missed (gaps in the command
+  sequence numbers); loss = missed / (received + missed), from the counters' change since the
+  first telemetry (cumulative) or across the window.
+* bursts: each forward gap of ``k >= 1`` telemetry sequence numbers is one burst of length
+  ``k`` (downlink only: the robot reports uplink loss as counters, which do not show bursts).
+* reordered: a packet older than the newest one and not seen before; duplicate: seen before.
+* jitter: the RFC 3550 §6.4.1 / A.8 interarrival jitter ``J += (|D| - J) / 16`` with
+  ``D = (R_j - R_i) - (S_j - S_i)``, R the laptop's arrival times and S the robot's sample
+  times, over consecutive arrivals (reordered ones included, duplicates not).
+* age of the measurement used at a tick: ``now - t_arrival(newest telemetry) + one-way``.
+
+Link state, evaluated at every :meth:`LinkMonitor.update` (and so at every tick):
+
+* LOST when no valid telemetry arrived for ``lost_after_s`` (or none ever, ``lost_after_s``
+  after the monitor started);
+* else DEGRADED when any of: window downlink loss > ``loss_degraded``, window uplink loss >
+  ``loss_degraded``, more than 5 % of the window's RTT samples above ``rtt_degraded_s`` (that
+  is, p95 RTT above it), or no telemetry for ``gap_degraded_s``;
+* else OK.
+
+A worse state is entered at once. A better one is entered only after the condition for it has
+held without interruption for ``recover_hold_s`` (hysteresis); from LOST the link goes to the
+best state that has held that long.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from types import MappingProxyType
+from typing import Any, Final
+
+import numpy as np
+
+_SEQ_MOD: Final = 1 << 32
+_SEQ_HALF: Final = 1 << 31
+_SEEN_BITS: Final = 1024  # how far back a late packet can still be told from a duplicate
+_RESYNC_AFTER: Final = 8  # consecutive too-old packets that mean the robot restarted its count
+_P95_FRACTION: Final = 0.05
+
+
+class LinkState(StrEnum):
+    """The link's health, best first."""
+
+    OK = "ok"
+    DEGRADED = "degraded"
+    LOST = "lost"
+
+
+_RANK: Final = {LinkState.OK: 0, LinkState.DEGRADED: 1, LinkState.LOST: 2}
+
+
+class Arrival(StrEnum):
+    """How one telemetry packet relates to the ones before it."""
+
+    NEW = "new"  # newer than any seen: the one to use
+    LATE = "late"  # older than the newest, not seen before (reordered)
+    DUPLICATE = "duplicate"  # seen before
+    STALE = "stale"  # too far behind to tell; ignored
+
+
+@dataclass(frozen=True, slots=True)
+class MonitorConfig:
+    """Windows and thresholds of the monitor (s, fractions).
+
+    Attributes:
+        window_s: length of the sliding window for percentiles and window loss, s.
+        lost_after_s: no valid telemetry for this long means LOST, s (default: the robot's
+            default watchdog time, so the laptop calls the link lost when the robot stops).
+        gap_degraded_s: no telemetry for this long means DEGRADED, s.
+        loss_degraded: window loss (either direction) above this means DEGRADED.
+        rtt_degraded_s: p95 RTT above this means DEGRADED, s.
+        recover_hold_s: a better state must hold this long before it is entered, s.
+        max_samples: bound on the samples kept per window (memory guard).
+    """
+
+    window_s: float = 2.0
+    lost_after_s: float = 0.100
+    gap_degraded_s: float = 0.030
+    loss_degraded: float = 0.10
+    rtt_degraded_s: float = 0.050
+    recover_hold_s: float = 0.5
+    max_samples: int = 20_000
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"MonitorConfig.{f.name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"MonitorConfig.{f.name} must be > 0, got {value!r}")
+        if self.loss_degraded > 1.0:
+            raise ValueError(f"MonitorConfig.loss_degraded must be <= 1, got {self.loss_degraded}")
+        if self.gap_degraded_s > self.lost_after_s:
+            raise ValueError("MonitorConfig.gap_degraded_s must be <= lost_after_s")
+
+
+@dataclass(frozen=True, slots=True)
+class StateChange:
+    """One transition of the link state at laptop time ``t`` (s)."""
+
+    t: float
+    old: LinkState
+    new: LinkState
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSnapshot:
+    """Everything the monitor knows at one instant. Seconds and fractions; None = no data.
+
+    Window statistics cover the last ``MonitorConfig.window_s``; the rest is cumulative since
+    the monitor started (or since the robot's sequence numbers were last resynchronised).
+    """
+
+    t: float
+    state: LinkState
+    time_in_state_s: float
+    transitions: int
+    # downlink (telemetry)
+    telemetry_received: int
+    telemetry_reordered: int
+    telemetry_duplicates: int
+    telemetry_stale: int
+    down_expected: int
+    down_lost: int
+    down_loss: float | None
+    down_loss_window: float | None
+    burst_count: int
+    burst_mean: float | None
+    burst_max: int
+    burst_count_window: int
+    burst_max_window: int
+    since_last_telemetry_s: float | None
+    jitter_s: float | None
+    # uplink (commands)
+    commands_sent: int
+    up_received: int
+    up_missed: int
+    up_loss: float | None
+    up_loss_window: float | None
+    # latency
+    rtt_samples: int
+    rtt_last_s: float | None
+    rtt_min_s: float | None
+    rtt_median_s: float | None
+    rtt_p95_s: float | None
+    rtt_p99_s: float | None
+    rtt_max_s: float | None
+    one_way_s: float | None
+    # measurement age at the ticks
+    ticks: int
+    stale_ticks: int
+    max_stale_run: int
+    age_last_s: float | None
+    age_median_s: float | None
+    age_p95_s: float | None
+    age_max_s: float | None
+    # drops by reason (hd2ctl.link.protocol.DropReason values)
+    drops: Mapping[str, int]
+    drops_total: int
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able values: the state as its string, drops as a plain dict."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["state"] = str(self.state)
+        d["drops"] = dict(self.drops)
+        return d
+
+
+def _percentiles(values: deque[tuple[float, float]]) -> tuple[float, ...] | None:
+    if not values:
+        return None
+    arr = np.fromiter((v for _, v in values), dtype=np.float64, count=len(values))
+    return tuple(float(p) for p in np.percentile(arr, [0.0, 50.0, 95.0, 99.0, 100.0]))
+
+
+def _fraction(num: float, den: float) -> float | None:
+    if den <= 0:
+        return None
+    return min(1.0, max(0.0, num / den))
+
+
+class LinkMonitor:
+    """Measures the link from the events the transport reports. See the module docstring.
+
+    Args:
+        config: windows and thresholds.
+        now: the laptop time at which the monitor starts, s (LOST is declared
+            ``lost_after_s`` after it if nothing ever arrives).
+        drop_reasons: the reasons to report even while their count is zero.
+    """
+
+    def __init__(
+        self,
+        config: MonitorConfig | None = None,
+        *,
+        now: float = 0.0,
+        drop_reasons: tuple[str, ...] = (),
+    ) -> None:
+        self.config = config if config is not None else MonitorConfig()
+        self._t0 = now
+        self._state = LinkState.LOST
+        self._state_since = now
+        self._better_since: dict[LinkState, float | None] = {
+            LinkState.OK: None,
+            LinkState.DEGRADED: None,
+        }
+        self._transitions = 0
+        self.history: deque[StateChange] = deque(maxlen=64)
+        self._drops: dict[str, int] = {str(r): 0 for r in drop_reasons}
+        self._commands_sent = 0
+        n = self.config.max_samples
+        # downlink sequence tracking
+        self._first_ext: int | None = None
+        self._max_ext = 0
+        self._seen = 0  # bit i: sequence number (max_ext - i) received
+        self._received_unique = 0
+        self._reordered = 0
+        self._duplicates = 0
+        self._stale = 0
+        self._stale_run = 0
+        self._last_arrival: float | None = None
+        self._down_win: deque[tuple[float, int]] = deque(maxlen=n)  # (t, gap before)
+        self._down_win_gaps = 0
+        self._down_win_recv = 0
+        # bursts
+        self._burst_count = 0
+        self._burst_total = 0
+        self._burst_max = 0
+        self._burst_win: deque[tuple[float, int]] = deque(maxlen=n)
+        # jitter (RFC 3550 A.8), in seconds
+        self._jitter: float | None = None
+        self._prev_transit: float | None = None
+        # uplink counters
+        self._up_base: tuple[int, int] | None = None
+        self._up_last: tuple[int, int] = (0, 0)
+        self._up_win: deque[tuple[float, int, int]] = deque(maxlen=n)
+        # round-trip times
+        self._rtt: deque[tuple[float, float]] = deque(maxlen=n)
+        self._rtt_above = 0  # samples in the window above rtt_degraded_s
+        self._rtt_last: float | None = None
+        self._rtt_median_cache: tuple[int, float | None] = (-1, None)
+        self._rtt_count = 0
+        # ages at ticks
+        self._ages: deque[tuple[float, float]] = deque(maxlen=n)
+        self._age_last: float | None = None
+        self._ticks = 0
+        self._stale_ticks = 0
+        self._stale_tick_run = 0
+        self._max_stale_run = 0
+
+    # ----------------------------------------------------------------- events
+
+    def on_command_sent(self, now: float) -> None:
+        """One COMMAND packet left the laptop."""
+        self._commands_sent += 1
+
+    def on_drop(self, reason: str, now: float) -> None:
+        """One datagram was dropped for ``reason`` (a DropReason value)."""
+        key = str(reason)
+        self._drops[key] = self._drops.get(key, 0) + 1
+
+    def on_telemetry(
+        self,
+        now: float,
+        *,
+        seq: int,
+        sample_time_s: float,
+        echo_sent_s: float | None = None,
+        echo_hold_s: float = 0.0,
+        commands_received: int | None = None,
+        commands_missed: int | None = None,
+    ) -> Arrival:
+        """One valid telemetry packet arrived at ``now``; returns how it relates to the others.
+
+        Args:
+            seq: its sequence number (u32, wraps).
+            sample_time_s: the robot's time of the sample it carries, s.
+            echo_sent_s: the laptop's send time of the command the robot echoed, s (None when
+                the robot has not received a command yet).
+            echo_hold_s: how long the robot held that command before sending this packet, s.
+            commands_received, commands_missed: the robot's uplink counters.
+        """
+        arrival = self._sequence(seq, now)
+        if arrival is Arrival.STALE:
+            return arrival
+        if arrival is Arrival.DUPLICATE:
+            self._duplicates += 1
+            return arrival
+        self._last_arrival = now if self._last_arrival is None else max(self._last_arrival, now)
+        # RFC 3550 A.8: transit = arrival - timestamp; D = transit - previous transit
+        transit = now - sample_time_s
+        if self._prev_transit is not None:
+            d = abs(transit - self._prev_transit)
+            j = self._jitter if self._jitter is not None else 0.0
+            self._jitter = j + (d - j) / 16.0
+        self._prev_transit = transit
+        if echo_sent_s is not None:
+            rtt = now - echo_sent_s - echo_hold_s
+            if math.isfinite(rtt) and rtt >= 0.0:
+                self._add_rtt(now, rtt)
+        if arrival is Arrival.NEW and commands_received is not None and commands_missed is not None:
+            counters = (int(commands_received), int(commands_missed))
+            if self._up_base is None:
+                self._up_base = counters
+            self._up_last = counters
+            self._up_win.append((now, *counters))
+        self._evict(now)
+        return arrival
+
+    def on_tick(self, now: float, *, fresh: bool) -> LinkState:
+        """One control tick ran at ``now``; ``fresh``: it had a new measurement. Returns the state.
+
+        The age of the measurement used is ``now - arrival of the newest telemetry + one-way``.
+        """
+        self._ticks += 1
+        if fresh:
+            self._stale_tick_run = 0
+        else:
+            self._stale_ticks += 1
+            self._stale_tick_run += 1
+            self._max_stale_run = max(self._max_stale_run, self._stale_tick_run)
+        if self._last_arrival is not None:
+            age = now - self._last_arrival + (self._one_way() or 0.0)
+            self._age_last = age
+            self._ages.append((now, age))
+        return self.update(now)
+
+    # ----------------------------------------------------------- bookkeeping
+
+    def _sequence(self, seq: int, now: float) -> Arrival:
+        seq &= _SEQ_MOD - 1
+        if self._first_ext is None:
+            self._first_ext = self._max_ext = seq
+            self._seen = 1
+            self._received_unique = 1
+            return Arrival.NEW
+        delta = (seq - self._max_ext) % _SEQ_MOD
+        if 0 < delta < _SEQ_HALF:  # newer
+            self._stale_run = 0
+            self._max_ext += delta
+            self._seen = ((self._seen << delta) | 1) & ((1 << _SEEN_BITS) - 1)
+            self._received_unique += 1
+            gap = delta - 1
+            self._down_win.append((now, gap))
+            self._down_win_gaps += gap
+            self._down_win_recv += 1
+            if gap > 0:
+                self._burst_count += 1
+                self._burst_total += gap
+                self._burst_max = max(self._burst_max, gap)
+                self._burst_win.append((now, gap))
+            return Arrival.NEW
+        behind = (self._max_ext - seq) % _SEQ_MOD
+        if behind < _SEEN_BITS:
+            bit = 1 << behind
+            if self._seen & bit:
+                self._stale_run = 0
+                return Arrival.DUPLICATE
+            self._stale_run = 0
+            self._seen |= bit
+            self._received_unique += 1
+            self._reordered += 1
+            self._down_win.append((now, -1))
+            self._down_win_gaps -= 1
+            self._down_win_recv += 1
+            return Arrival.LATE
+        self._stale += 1
+        self._stale_run += 1
+        if self._stale_run >= _RESYNC_AFTER:  # the robot restarted its sequence numbers
+            self._resync(seq)
+            return Arrival.NEW
+        return Arrival.STALE
+
+    def _resync(self, seq: int) -> None:
+        self._first_ext = self._max_ext = seq
+        self._seen = 1
+        self._received_unique = 1
+        self._stale_run = 0
+        self._up_base = None
+        self._prev_transit = None
+
+    def _add_rtt(self, now: float, rtt: float) -> None:
+        self._rtt.append((now, rtt))
+        self._rtt_last = rtt
+        self._rtt_count += 1
+        if rtt > self.config.rtt_degraded_s:
+            self._rtt_above += 1
+
+    def _evict(self, now: float) -> None:
+        """Drop the window entries older than ``now - window_s``."""
+        horizon = now - self.config.window_s
+        while self._down_win and self._down_win[0][0] < horizon:
+            _, gap = self._down_win.popleft()
+            self._down_win_gaps -= gap
+            self._down_win_recv -= 1
+        while self._burst_win and self._burst_win[0][0] < horizon:
+            self._burst_win.popleft()
+        while len(self._up_win) > 1 and self._up_win[0][0] < horizon:
+            self._up_win.popleft()
+        while self._rtt and self._rtt[0][0] < horizon:
+            _, rtt = self._rtt.popleft()
+            if rtt > self.config.rtt_degraded_s:
+                self._rtt_above -= 1
+        while self._ages and self._ages[0][0] < horizon:
+            self._ages.popleft()
+
+    def _one_way(self) -> float | None:
+        if not self._rtt:
+            return None
+        count, median = self._rtt_median_cache
+        if count != self._rtt_count:  # recompute at most once per new sample
+            median = float(np.median(np.fromiter((v for _, v in self._rtt), dtype=np.float64)))
+            self._rtt_median_cache = (self._rtt_count, median)
+        return None if median is None else 0.5 * median
+
+    # ------------------------------------------------------------------ state
+
+    def _conditions(self, now: float) -> LinkState:
+        cfg = self.config
+        reference = self._last_arrival if self._last_arrival is not None else self._t0
+        silence = now - reference
+        if silence >= cfg.lost_after_s:
+            return LinkState.LOST
+        if silence >= cfg.gap_degraded_s:
+            return LinkState.DEGRADED
+        down = self._down_loss_window()
+        up = self._up_loss_window()
+        if (down is not None and down > cfg.loss_degraded) or (
+            up is not None and up > cfg.loss_degraded
+        ):
+            return LinkState.DEGRADED
+        if self._rtt and self._rtt_above > _P95_FRACTION * len(self._rtt):
+            return LinkState.DEGRADED
+        return LinkState.OK
+
+    def update(self, now: float) -> LinkState:
+        """Advance the state machine to ``now`` and return the state."""
+        self._evict(now)
+        target = self._conditions(now)
+        rank = _RANK[target]
+        for level in (LinkState.OK, LinkState.DEGRADED):
+            if _RANK[level] >= rank:  # the target is at least this good
+                if self._better_since[level] is None:
+                    self._better_since[level] = now
+            else:
+                self._better_since[level] = None
+        if rank > _RANK[self._state]:
+            self._enter(target, now)
+            return self._state
+        hold = self.config.recover_hold_s
+        for level in (LinkState.OK, LinkState.DEGRADED):
+            since = self._better_since[level]
+            if _RANK[level] >= _RANK[self._state]:
+                break
+            if since is not None and now - since >= hold:
+                self._enter(level, now)
+                break
+        return self._state
+
+    def _enter(self, state: LinkState, now: float) -> None:
+        if state is self._state:
+            return
+        self.history.append(StateChange(now, self._state, state))
+        self._state = state
+        self._state_since = now
+        self._transitions += 1
+
+    @property
+    def state(self) -> LinkState:
+        """The state as of the last :meth:`update` (or tick)."""
+        return self._state
+
+    # ---------------------------------------------------------------- figures
+
+    def _down_loss_window(self) -> float | None:
+        return _fraction(self._down_win_gaps, self._down_win_gaps + self._down_win_recv)
+
+    def _up_loss_window(self) -> float | None:
+        if len(self._up_win) < 2:
+            return None
+        _, r0, m0 = self._up_win[0]
+        _, r1, m1 = self._up_win[-1]
+        return _fraction(m1 - m0, (r1 - r0) + (m1 - m0))
+
+    def snapshot(self, now: float) -> LinkSnapshot:
+        """Every figure at ``now`` (advances the state machine first)."""
+        state = self.update(now)
+        expected = 0 if self._first_ext is None else self._max_ext - self._first_ext + 1
+        lost = max(0, expected - self._received_unique)
+        if self._up_base is None:
+            up_r = up_m = 0
+        else:
+            up_r = self._up_last[0] - self._up_base[0]
+            up_m = self._up_last[1] - self._up_base[1]
+        rtt = _percentiles(self._rtt)
+        ages = _percentiles(self._ages)
+        bursts_win = [g for _, g in self._burst_win]
+        one_way = self._one_way()
+        return LinkSnapshot(
+            t=now,
+            state=state,
+            time_in_state_s=now - self._state_since,
+            transitions=self._transitions,
+            telemetry_received=self._received_unique,
+            telemetry_reordered=self._reordered,
+            telemetry_duplicates=self._duplicates,
+            telemetry_stale=self._stale,
+            down_expected=expected,
+            down_lost=lost,
+            down_loss=_fraction(lost, expected),
+            down_loss_window=self._down_loss_window(),
+            burst_count=self._burst_count,
+            burst_mean=(self._burst_total / self._burst_count) if self._burst_count else None,
+            burst_max=self._burst_max,
+            burst_count_window=len(bursts_win),
+            burst_max_window=max(bursts_win, default=0),
+            since_last_telemetry_s=(
+                None if self._last_arrival is None else now - self._last_arrival
+            ),
+            jitter_s=self._jitter,
+            commands_sent=self._commands_sent,
+            up_received=up_r,
+            up_missed=up_m,
+            up_loss=_fraction(up_m, up_r + up_m),
+            up_loss_window=self._up_loss_window(),
+            rtt_samples=len(self._rtt),
+            rtt_last_s=self._rtt_last,
+            rtt_min_s=rtt[0] if rtt else None,
+            rtt_median_s=rtt[1] if rtt else None,
+            rtt_p95_s=rtt[2] if rtt else None,
+            rtt_p99_s=rtt[3] if rtt else None,
+            rtt_max_s=rtt[4] if rtt else None,
+            one_way_s=one_way,
+            ticks=self._ticks,
+            stale_ticks=self._stale_ticks,
+            max_stale_run=self._max_stale_run,
+            age_last_s=self._age_last,
+            age_median_s=ages[1] if ages else None,
+            age_p95_s=ages[2] if ages else None,
+            age_max_s=ages[4] if ages else None,
+            drops=MappingProxyType(dict(self._drops)),
+            drops_total=sum(self._drops.values()),
+        )
+
+
+__all__ = [
+    "Arrival",
+    "LinkMonitor",
+    "LinkSnapshot",
+    "LinkState",
+    "MonitorConfig",
+    "StateChange",
+]
