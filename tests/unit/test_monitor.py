@@ -101,8 +101,7 @@ def test_burst_statistics_measure_runs_of_consecutive_losses() -> None:
 def test_late_packet_fills_its_gap_and_counts_as_reordered() -> None:
     mon = LinkMonitor()
     order = [0, 1, 2, 4, 5, 3, 6, 7]
-    arrivals = [mon.on_telemetry(0.01 * n, seq=k, sample_time_s=k * T) for n, k in
-                enumerate(order)]
+    arrivals = [mon.on_telemetry(0.01 * n, seq=k, sample_time_s=k * T) for n, k in enumerate(order)]
     assert arrivals[5] is Arrival.LATE
     snap = mon.snapshot(0.08)
     assert snap.telemetry_reordered == 1
@@ -124,8 +123,7 @@ def test_sequence_numbers_wrap_around_u32() -> None:
     mon = LinkMonitor()
     start = 2**32 - 5
     seqs = [(start + k) % 2**32 for k in range(10) if k != 6]
-    arrivals = [mon.on_telemetry(0.01 * n, seq=s, sample_time_s=n * T) for n, s in
-                enumerate(seqs)]
+    arrivals = [mon.on_telemetry(0.01 * n, seq=s, sample_time_s=n * T) for n, s in enumerate(seqs)]
     assert all(a is Arrival.NEW for a in arrivals)
     snap = mon.snapshot(0.1)
     assert (snap.down_expected, snap.down_lost) == (10, 1)
@@ -146,8 +144,9 @@ def test_uplink_loss_comes_from_the_robots_missed_command_counter() -> None:
             missed += 1
         else:
             received += 1
-        mon.on_telemetry(k * T, seq=k, sample_time_s=k * T, commands_received=received,
-                         commands_missed=missed)
+        mon.on_telemetry(
+            k * T, seq=k, sample_time_s=k * T, commands_received=received, commands_missed=missed
+        )
     snap = mon.snapshot(1000 * T)
     assert snap.up_missed == 39  # the first telemetry is the baseline
     assert snap.up_loss == pytest.approx(0.04, abs=0.001)

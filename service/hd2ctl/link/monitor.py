@@ -140,6 +140,7 @@ class LinkSnapshot:
     telemetry_reordered: int
     telemetry_duplicates: int
     telemetry_stale: int
+    sequence_resets: int
     down_expected: int
     down_lost: int
     down_loss: float | None
@@ -233,11 +234,14 @@ class LinkMonitor:
         self._first_ext: int | None = None
         self._max_ext = 0
         self._seen = 0  # bit i: sequence number (max_ext - i) received
-        self._received_unique = 0
+        self._run_received = 0  # unique packets since the first of this run
+        self._prior_expected = 0  # totals of the runs before the last reset_sequence()
+        self._prior_received = 0
         self._reordered = 0
         self._duplicates = 0
         self._stale = 0
         self._stale_run = 0
+        self._resyncs = 0
         self._last_arrival: float | None = None
         self._down_win: deque[tuple[float, int]] = deque(maxlen=n)  # (t, gap before)
         self._down_win_gaps = 0
@@ -252,6 +256,7 @@ class LinkMonitor:
         self._prev_transit: float | None = None
         # uplink counters
         self._up_base: tuple[int, int] | None = None
+        self._up_prior: tuple[int, int] = (0, 0)
         self._up_last: tuple[int, int] = (0, 0)
         self._up_win: deque[tuple[float, int, int]] = deque(maxlen=n)
         # round-trip times
@@ -327,6 +332,33 @@ class LinkMonitor:
         self._evict(now)
         return arrival
 
+    def on_robot_packet(self, now: float, *, seq: int) -> Arrival:
+        """A valid robot packet other than telemetry (a HELLO_ACK) arrived: it takes a seq from
+        the robot's one counter, so it counts for loss and order, not for jitter or RTT."""
+        arrival = self._sequence(seq, now)
+        if arrival is Arrival.DUPLICATE:
+            self._duplicates += 1
+        elif arrival is not Arrival.STALE:
+            self._last_arrival = now if self._last_arrival is None else max(self._last_arrival, now)
+        self._evict(now)
+        return arrival
+
+    def reset_sequence(self) -> None:
+        """The robot restarted (a new session): forget its sequence numbers and counters'
+        baseline; the next packet starts the count again. Cumulative totals are kept."""
+        if self._first_ext is not None:
+            self._prior_expected += self._max_ext - self._first_ext + 1
+            self._prior_received += self._run_received
+        self._first_ext = None
+        self._run_received = 0
+        self._stale_run = 0
+        r, m = self._up_totals()
+        self._up_prior = (r, m)
+        self._up_base = None
+        self._up_win.clear()
+        self._prev_transit = None
+        self._resyncs += 1
+
     def on_tick(self, now: float, *, fresh: bool) -> LinkState:
         """One control tick ran at ``now``; ``fresh``: it had a new measurement. Returns the state.
 
@@ -352,14 +384,14 @@ class LinkMonitor:
         if self._first_ext is None:
             self._first_ext = self._max_ext = seq
             self._seen = 1
-            self._received_unique = 1
+            self._run_received = 1
             return Arrival.NEW
         delta = (seq - self._max_ext) % _SEQ_MOD
         if 0 < delta < _SEQ_HALF:  # newer
             self._stale_run = 0
             self._max_ext += delta
             self._seen = ((self._seen << delta) | 1) & ((1 << _SEEN_BITS) - 1)
-            self._received_unique += 1
+            self._run_received += 1
             gap = delta - 1
             self._down_win.append((now, gap))
             self._down_win_gaps += gap
@@ -378,7 +410,7 @@ class LinkMonitor:
                 return Arrival.DUPLICATE
             self._stale_run = 0
             self._seen |= bit
-            self._received_unique += 1
+            self._run_received += 1
             self._reordered += 1
             self._down_win.append((now, -1))
             self._down_win_gaps -= 1
@@ -387,17 +419,9 @@ class LinkMonitor:
         self._stale += 1
         self._stale_run += 1
         if self._stale_run >= _RESYNC_AFTER:  # the robot restarted its sequence numbers
-            self._resync(seq)
-            return Arrival.NEW
+            self.reset_sequence()
+            return self._sequence(seq, now)
         return Arrival.STALE
-
-    def _resync(self, seq: int) -> None:
-        self._first_ext = self._max_ext = seq
-        self._seen = 1
-        self._received_unique = 1
-        self._stale_run = 0
-        self._up_base = None
-        self._prev_transit = None
 
     def _add_rtt(self, now: float, rtt: float) -> None:
         self._rtt.append((now, rtt))
@@ -492,6 +516,13 @@ class LinkMonitor:
 
     # ---------------------------------------------------------------- figures
 
+    def _up_totals(self) -> tuple[int, int]:
+        r, m = self._up_prior
+        if self._up_base is not None:
+            r += self._up_last[0] - self._up_base[0]
+            m += self._up_last[1] - self._up_base[1]
+        return r, m
+
     def _down_loss_window(self) -> float | None:
         return _fraction(self._down_win_gaps, self._down_win_gaps + self._down_win_recv)
 
@@ -505,13 +536,12 @@ class LinkMonitor:
     def snapshot(self, now: float) -> LinkSnapshot:
         """Every figure at ``now`` (advances the state machine first)."""
         state = self.update(now)
-        expected = 0 if self._first_ext is None else self._max_ext - self._first_ext + 1
-        lost = max(0, expected - self._received_unique)
-        if self._up_base is None:
-            up_r = up_m = 0
-        else:
-            up_r = self._up_last[0] - self._up_base[0]
-            up_m = self._up_last[1] - self._up_base[1]
+        expected = self._prior_expected
+        if self._first_ext is not None:
+            expected += self._max_ext - self._first_ext + 1
+        received = self._prior_received + self._run_received
+        lost = max(0, expected - received)
+        up_r, up_m = self._up_totals()
         rtt = _percentiles(self._rtt)
         ages = _percentiles(self._ages)
         bursts_win = [g for _, g in self._burst_win]
@@ -521,10 +551,11 @@ class LinkMonitor:
             state=state,
             time_in_state_s=now - self._state_since,
             transitions=self._transitions,
-            telemetry_received=self._received_unique,
+            telemetry_received=received,
             telemetry_reordered=self._reordered,
             telemetry_duplicates=self._duplicates,
             telemetry_stale=self._stale,
+            sequence_resets=self._resyncs,
             down_expected=expected,
             down_lost=lost,
             down_loss=_fraction(lost, expected),

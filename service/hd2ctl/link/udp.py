@@ -1,0 +1,451 @@
+"""The laptop side of the WiFi link: an asyncio UDP transport and :class:`RobotLink`, the
+:class:`hd2ctl.types.RobotIO` the control loop reads and writes (docs/link.md §6).
+
+    link = RobotLink(LinkConfig(robot=("192.168.1.50", 47000), key=KEY))
+    await link.start()               # binds, sends HELLO (repeated until HELLO_ACK)
+    m = link.read()                  # newest unread telemetry as a Measurement, or None
+    link.write(Command(u))           # one COMMAND packet; never blocks
+    link.monitor.snapshot(now)       # link quality
+    await link.close()
+
+Receiving never raises: a datagram from any address but the robot's is dropped as
+WRONG_SOURCE, one that does not decode is dropped with its DropReason, and every drop is
+counted in the monitor. Of the telemetry only the newest (by sequence number) is kept;
+reordered and duplicated packets count in the monitor but never replace it.
+
+All methods must be called from the event loop's thread (asyncio transports are not
+thread-safe). :meth:`RobotLink.read` marks a control tick for the monitor (the age of the
+measurement used, stale ticks), so call it once per tick.
+
+Sessions. The robot stamps every packet with its boot session id and answers HELLO with it
+and with the last command seq it accepted; the link continues its command seqs after that
+one. Without a key a telemetry packet of a new session is taken as a robot restart (sequence
+tracking starts again); with a key only the session of a HELLO_ACK that answers this link's
+own nonce is accepted, and telemetry of another session is dropped as REPLAYED (and a new
+HELLO is sent).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import secrets
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+
+from hd2ctl.link.monitor import Arrival, LinkMonitor, MonitorConfig
+from hd2ctl.link.protocol import (
+    NO_SEQ,
+    CommandFlags,
+    DecodeError,
+    DropReason,
+    HelloAckPayload,
+    Packet,
+    ReplayWindow,
+    StatusFlags,
+    TelemetryPayload,
+    decode,
+    encode,
+    make_command,
+    make_hello,
+    next_seq,
+)
+from hd2ctl.types import Command, Measurement
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ROBOT_PORT: Final = 47000
+_U_ENCODE_LIMIT: Final = 1e6  # V; anything beyond is clipped before float32 encoding
+_HALF: Final = 1 << 31
+_U32: Final = 0xFFFFFFFF
+_NONCES_KEPT: Final = 8
+
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True, slots=True)
+class LinkConfig:
+    """Where the robot is and how to talk to it.
+
+    Attributes:
+        robot: the robot's (host, port); the host is resolved once at start.
+        local: the local (host, port) to bind; port 0 = any.
+        key: the HMAC shared key (None: unsigned packets).
+        sample_period_s: robot sample period to propose in HELLO, s (None: keep the robot's).
+        watchdog_s: robot watchdog time to propose in HELLO, s (None: keep the robot's).
+        hello_interval_s: HELLO is repeated this often until a HELLO_ACK arrives, s.
+        monitor: the link monitor's windows and thresholds.
+    """
+
+    robot: Address = ("127.0.0.1", DEFAULT_ROBOT_PORT)
+    local: Address = ("0.0.0.0", 0)
+    key: bytes | None = None
+    sample_period_s: float | None = None
+    watchdog_s: float | None = None
+    hello_interval_s: float = 0.5
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("sample_period_s", "watchdog_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and 0 < value < 4000):
+                raise ValueError(f"{name} must be a positive number of seconds, got {value}")
+        if not (math.isfinite(self.hello_interval_s) and self.hello_interval_s > 0):
+            raise ValueError(f"hello_interval_s must be > 0, got {self.hello_interval_s}")
+        if self.key is not None and len(self.key) == 0:
+            raise ValueError("key must be non-empty")
+
+
+def _now_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    """Hands every datagram to the link; nothing raised here reaches asyncio."""
+
+    def __init__(self, link: RobotLink) -> None:
+        self._link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        try:
+            self._link._on_datagram(data, addr)
+        except Exception:  # a bug must not kill the transport; it is counted and logged
+            self._link._internal_errors += 1
+            log.exception("link: error while handling a datagram")
+
+    def error_received(self, exc: Exception) -> None:
+        self._link._socket_errors += 1
+
+
+class RobotLink:
+    """The robot over UDP: :meth:`read` / :meth:`write` (RobotIO), plus the link's state.
+
+    Args:
+        config: addresses, key, HELLO proposals, monitor thresholds.
+    """
+
+    def __init__(self, config: LinkConfig | None = None) -> None:
+        self.config = cfg = config if config is not None else LinkConfig()
+        self.monitor = LinkMonitor(
+            cfg.monitor,
+            now=time.monotonic(),
+            drop_reasons=tuple(str(r) for r in DropReason),
+        )
+        self._transport: asyncio.DatagramTransport | None = None
+        self._robot: Address | None = None
+        self._seq = 0
+        self._session: int | None = None
+        self._replay = ReplayWindow() if cfg.key is not None else None
+        self._nonces: deque[int] = deque(maxlen=_NONCES_KEPT)
+        self._hello_task: asyncio.Task[None] | None = None
+        self._hello_ack: HelloAckPayload | None = None
+        self._hello_wanted = True
+        self._latest: Packet | None = None
+        self._latest_arrival: float | None = None
+        self._latest_seq: int | None = None
+        self._unread = False
+        self._echo: tuple[int, int, int] | None = None  # (seq, timestamp_us, arrival_us)
+        self._estop = False
+        self._clearing = False
+        self.enabled = True
+        self.commands_sent = 0
+        self.commands_unsent = 0
+        self._socket_errors = 0
+        self._internal_errors = 0
+
+    # ----------------------------------------------------------- life cycle
+
+    async def start(self) -> None:
+        """Resolve the robot, bind the socket, start the HELLO exchange."""
+        if self._transport is not None:
+            return
+        loop = asyncio.get_running_loop()
+        host, port = self.config.robot
+        infos = await loop.getaddrinfo(host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM)
+        robot_ip = str(infos[0][4][0])
+        self._robot = (robot_ip, int(port))
+        transport, _ = await loop.create_datagram_endpoint(
+            lambda: _Protocol(self), local_addr=self.config.local, family=socket.AF_INET
+        )
+        self._transport = transport
+        self._hello_task = asyncio.create_task(self._hello_loop(), name="hd2ctl-link-hello")
+
+    async def close(self) -> None:
+        """Stop the HELLO exchange and close the socket."""
+        if self._hello_task is not None:
+            self._hello_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._hello_task
+            self._hello_task = None
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    async def __aenter__(self) -> RobotLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def local_address(self) -> Address:
+        if self._transport is None:
+            raise RuntimeError("the link is not started")
+        host, port = self._transport.get_extra_info("sockname")[:2]
+        return str(host), int(port)
+
+    @property
+    def robot_address(self) -> Address | None:
+        """The robot's resolved (ip, port), after :meth:`start`."""
+        return self._robot
+
+    # ------------------------------------------------------------- HELLO
+
+    async def _hello_loop(self) -> None:
+        while True:
+            if self._hello_wanted:
+                self.send_hello()
+            await asyncio.sleep(self.config.hello_interval_s)
+
+    def send_hello(self) -> None:
+        """Send one HELLO with a fresh nonce (proposing the configured period and watchdog)."""
+        if self._transport is None or self._robot is None:
+            return
+        cfg = self.config
+        nonce = secrets.randbits(32)
+        self._nonces.append(nonce)
+        packet = make_hello(
+            self._take_seq(),
+            nonce=nonce,
+            sample_period_us=round(cfg.sample_period_s * 1e6) if cfg.sample_period_s else 0,
+            watchdog_timeout_us=round(cfg.watchdog_s * 1e6) if cfg.watchdog_s else 0,
+            timestamp_us=_now_us(),
+        )
+        self._send(encode(packet, key=cfg.key))
+
+    @property
+    def hello_ack(self) -> HelloAckPayload | None:
+        """The robot's last answer to HELLO (firmware version, period, watchdog, u_max)."""
+        return self._hello_ack
+
+    @property
+    def session(self) -> int | None:
+        """The robot's boot session id, once known."""
+        return self._session
+
+    # ------------------------------------------------------------- receive
+
+    def _on_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        now_us = _now_us()
+        now = now_us * 1e-6
+        mon = self.monitor
+        if self._robot is None or (str(addr[0]), addr[1]) != self._robot:
+            mon.on_drop(DropReason.WRONG_SOURCE, now)
+            return
+        try:
+            packet = decode(data, key=self.config.key)
+        except DecodeError as exc:
+            mon.on_drop(exc.reason, now)
+            return
+        payload = packet.payload
+        header = packet.header
+        if isinstance(payload, TelemetryPayload):
+            self._on_telemetry(packet, payload, now_us)
+        elif isinstance(payload, HelloAckPayload):
+            if payload.nonce not in self._nonces:  # answers no HELLO of ours: stale or replayed
+                mon.on_drop(DropReason.REPLAYED, now)
+                return
+            self._nonces.clear()
+            self._adopt_session(header.session)
+            if self._replay is not None and not self._replay.accept(header.seq):
+                mon.on_drop(DropReason.REPLAYED, now)
+                return
+            self._hello_ack = payload
+            self._hello_wanted = False
+            last = payload.last_command_seq
+            if last != NO_SEQ and 0 <= (last - self._seq) & _U32 < _HALF:
+                self._seq = next_seq(last)  # continue after the robot's newest command
+            mon.on_robot_packet(now, seq=header.seq)
+        else:  # HELLO or COMMAND: the robot never sends these
+            mon.on_drop(DropReason.BAD_TYPE, now)
+
+    def _adopt_session(self, session: int) -> None:
+        if session != self._session:
+            if self._session is not None:
+                log.info("link: robot session changed %08x -> %08x", self._session, session)
+                self.monitor.reset_sequence()
+                self._latest_seq = None
+            self._session = session
+            if self._replay is not None:
+                self._replay.reset()
+
+    def _on_telemetry(self, packet: Packet, t: TelemetryPayload, now_us: int) -> None:
+        now = now_us * 1e-6
+        header = packet.header
+        mon = self.monitor
+        if header.session != self._session:
+            if self.config.key is not None:  # only a HELLO_ACK may start a session
+                mon.on_drop(DropReason.REPLAYED, now)
+                self._hello_wanted = True
+                return
+            self._adopt_session(header.session)
+        if self._replay is not None and not self._replay.accept(header.seq):
+            mon.on_drop(DropReason.REPLAYED, now)
+            return
+        echoed = header.echo_seq != NO_SEQ
+        arrival = mon.on_telemetry(
+            now,
+            seq=header.seq,
+            sample_time_s=t.sample_time_us * 1e-6,
+            echo_sent_s=header.echo_timestamp_us * 1e-6 if echoed else None,
+            echo_hold_s=header.echo_hold_us * 1e-6,
+            commands_received=t.commands_received,
+            commands_missed=t.commands_missed,
+        )
+        if arrival is Arrival.NEW:
+            self._latest = packet
+            self._latest_arrival = now
+            self._latest_seq = header.seq
+            self._unread = True
+            self._echo = (header.seq, header.timestamp_us, now_us)
+            if self._clearing and not t.status & StatusFlags.ESTOP_LATCHED:
+                self._clearing = False
+
+    # ----------------------------------------------------------- RobotIO
+
+    def read(self) -> Measurement | None:
+        """The newest telemetry not read yet, as a Measurement; None when nothing new came.
+
+        Also one tick for the monitor (call it once per control tick).
+        """
+        now = time.monotonic()
+        packet = self._latest
+        if not self._unread or packet is None:
+            self.monitor.on_tick(now, fresh=False)
+            return None
+        self._unread = False
+        self.monitor.on_tick(now, fresh=True)
+        t = packet.payload
+        if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
+            return None
+        applied = t.applied_command_seq
+        return Measurement(
+            t=t.sample_time_us * 1e-6,
+            x=np.array(t.state),
+            u_applied=np.array(t.u_applied),
+            seq=packet.header.seq,
+            applied_command_seq=-1 if applied == NO_SEQ else applied,
+        )
+
+    def write(self, command: Command) -> None:
+        """Send ``command`` as one COMMAND packet; never blocks, never raises for a bad link.
+
+        Flags: ENABLE while :attr:`enabled`; ESTOP (with 0 V) after :meth:`estop` until
+        :meth:`clear_estop`; then CLEAR_ESTOP (0 V, no ENABLE) until the robot's telemetry
+        shows the latch released.
+        """
+        u1, u2 = (float(v) for v in command.u)
+        flags = CommandFlags.ENABLE if self.enabled else CommandFlags(0)
+        if self._estop:
+            flags, u1, u2 = CommandFlags.ESTOP, 0.0, 0.0
+        elif self._clearing:
+            flags, u1, u2 = CommandFlags.CLEAR_ESTOP, 0.0, 0.0
+        self._send_command(u1, u2, flags)
+
+    def estop(self) -> None:
+        """Stop the robot now: one ESTOP packet at once, and every later command is ESTOP."""
+        self._estop = True
+        self._clearing = False
+        self._send_command(0.0, 0.0, CommandFlags.ESTOP)
+
+    def clear_estop(self) -> None:
+        """Ask the robot to release its e-stop latch (it needs a CLEAR_ESTOP without ENABLE)."""
+        self._estop = False
+        self._clearing = True
+        self._send_command(0.0, 0.0, CommandFlags.CLEAR_ESTOP)
+
+    def _send_command(self, u1: float, u2: float, flags: CommandFlags) -> None:
+        if not (math.isfinite(u1) and math.isfinite(u2)):  # Command refuses NaN; belt and braces
+            u1 = u2 = 0.0
+            flags &= ~CommandFlags.ENABLE
+        u1 = min(_U_ENCODE_LIMIT, max(-_U_ENCODE_LIMIT, u1))
+        u2 = min(_U_ENCODE_LIMIT, max(-_U_ENCODE_LIMIT, u2))
+        now_us = _now_us()
+        echo_seq, echo_ts, hold = NO_SEQ, 0, 0
+        if self._echo is not None:
+            echo_seq, echo_ts, arrival = self._echo
+            hold = min(_U32, max(0, now_us - arrival))
+        packet = make_command(
+            self._take_seq(),
+            u1,
+            u2,
+            flags=flags,
+            timestamp_us=now_us,
+            echo_seq=echo_seq,
+            echo_timestamp_us=echo_ts,
+            echo_hold_us=hold,
+            session=self._session or 0,
+        )
+        if self._send(encode(packet, key=self.config.key)):
+            self.commands_sent += 1
+            self.monitor.on_command_sent(now_us * 1e-6)
+        else:
+            self.commands_unsent += 1
+
+    def _take_seq(self) -> int:
+        seq = self._seq
+        self._seq = next_seq(seq)
+        return seq
+
+    def _send(self, data: bytes) -> bool:
+        transport = self._transport
+        if transport is None or self._robot is None or transport.is_closing():
+            return False
+        try:
+            transport.sendto(data, self._robot)
+        except OSError:
+            self._socket_errors += 1
+            return False
+        return True
+
+    # -------------------------------------------------------------- state
+
+    @property
+    def latest_telemetry(self) -> Packet | None:
+        """The newest telemetry packet received (header and TelemetryPayload), read or not."""
+        return self._latest
+
+    @property
+    def latest_arrival(self) -> float | None:
+        """When it arrived, laptop monotonic seconds."""
+        return self._latest_arrival
+
+    @property
+    def status(self) -> StatusFlags | None:
+        """The robot's status flags in the newest telemetry."""
+        p = self._latest
+        if p is None or not isinstance(p.payload, TelemetryPayload):
+            return None
+        return p.payload.status
+
+    @property
+    def estop_requested(self) -> bool:
+        return self._estop
+
+    @property
+    def socket_errors(self) -> int:
+        """Errors the socket reported (e.g. ICMP unreachable) or sends that failed."""
+        return self._socket_errors
+
+    @property
+    def internal_errors(self) -> int:
+        """Exceptions caught while handling a datagram (a bug if ever non-zero)."""
+        return self._internal_errors
