@@ -271,3 +271,22 @@ def test_snapshot_as_dict_is_plain_json() -> None:
 def test_config_rejects_non_positive_values(field: str) -> None:
     with pytest.raises(ValueError, match=field):
         MonitorConfig(**{field: 0.0})
+
+
+def test_reset_sequence_keeps_the_totals_and_restarts_the_count() -> None:
+    mon = LinkMonitor()
+    now = _feed(mon, [k for k in range(100) if k != 50])  # 1 lost of 100
+    mon.reset_sequence()  # the robot rebooted: its seqs start again at 0
+    for k in range(100):
+        mon.on_telemetry(now + 0.003 * (k + 1), seq=k, sample_time_s=k * T)
+    snap = mon.snapshot(now + 0.3)
+    assert (snap.down_expected, snap.down_lost, snap.sequence_resets) == (200, 1, 1)
+    assert snap.telemetry_received == 199
+
+
+def test_hello_ack_seq_counts_for_order_not_as_a_lost_telemetry() -> None:
+    mon = LinkMonitor()
+    mon.on_telemetry(0.0, seq=0, sample_time_s=0.0)
+    assert mon.on_robot_packet(0.001, seq=1) is Arrival.NEW
+    mon.on_telemetry(0.003, seq=2, sample_time_s=T)
+    assert mon.snapshot(0.003).down_lost == 0
