@@ -152,6 +152,7 @@ class RobotLink:
         self._latest_seq: int | None = None
         self._unread = False
         self._echo: tuple[int, int, int] | None = None  # (seq, timestamp_us, arrival_us)
+        self._status_counts: dict[StatusFlags, int] = {f: 0 for f in StatusFlags}
         self._estop = False
         self._clearing = False
         self.enabled = True
@@ -316,6 +317,9 @@ class RobotLink:
             self._latest_seq = header.seq
             self._unread = True
             self._echo = (header.seq, header.timestamp_us, now_us)
+            for flag in StatusFlags:
+                if t.status & flag:
+                    self._status_counts[flag] += 1
             if self._clearing and not t.status & StatusFlags.ESTOP_LATCHED:
                 self._clearing = False
 
@@ -435,6 +439,12 @@ class RobotLink:
         if p is None or not isinstance(p.payload, TelemetryPayload):
             return None
         return p.payload.status
+
+    @property
+    def status_counts(self) -> dict[StatusFlags, int]:
+        """How many telemetry packets (newest-first arrivals, read or not) carried each flag;
+        e.g. the robot's watchdog trips show here even when no tick read that packet."""
+        return dict(self._status_counts)
 
     @property
     def estop_requested(self) -> bool:

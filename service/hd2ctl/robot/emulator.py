@@ -336,7 +336,10 @@ class RobotEmulator:
         change impairment fields (ImpairmentConfig names); ``replace`` starts from no
         impairments. ``{"cmd": "blackout", "direction": ..., "on": true|false}``: the immediate
         switch. ``{"cmd": "blackout", "direction": ..., "duration": d, "start": s}``: schedule a
-        window; ``start`` in emulator seconds, default now. Raises ControlError (a ValueError).
+        window; ``start`` in emulator seconds, default now.
+        ``{"cmd": "inject", "hex": "...", "count": n}``: send raw bytes from the robot's socket
+        to the peer, unimpaired (fault injection for testing a laptop side).
+        Raises ControlError (a ValueError).
         """
         cmd = request.get("cmd")
         with self._lock:
@@ -368,7 +371,32 @@ class RobotEmulator:
                     for ch in channels:
                         ch.configure(ch.config.with_blackout(float(t), float(duration)))
                 return {"impairments": self._impairments(), "t": self.now()}
-        raise ControlError(f"unknown cmd {cmd!r} (known: status, ping, impair, blackout)")
+            if cmd == "inject":
+                return {"sent": self._inject(request)}
+        raise ControlError(f"unknown cmd {cmd!r} (known: status, ping, impair, blackout, inject)")
+
+    def _inject(self, request: dict[str, Any]) -> int:
+        """Fault injection: send raw bytes from the robot's socket to the peer, unimpaired."""
+        raw = request.get("hex")
+        count = request.get("count", 1)
+        if not isinstance(raw, str):
+            raise ControlError("inject needs 'hex': the datagram as hex digits")
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= 1000:
+            raise ControlError("inject 'count' must be an int in [1, 1000]")
+        try:
+            data = bytes.fromhex(raw)
+        except ValueError as exc:
+            raise ControlError(f"inject 'hex' is not hex: {exc}") from None
+        if self._peer is None or self._sock is None:
+            raise ControlError("no peer yet: nothing has talked to the robot")
+        sent = 0
+        for _ in range(count):
+            try:
+                self._sock.sendto(data, self._peer)
+                sent += 1
+            except OSError:
+                self._send_errors += 1
+        return sent
 
     def _channels(self, direction: object) -> list[ImpairedChannel[Datagram]]:
         if direction == "up":
