@@ -34,13 +34,16 @@ class VelocityProfile(Protocol):
 def unicycle_step(
     x: float, y: float, th: float, v: float, w: float, T: float
 ) -> tuple[float, float, float]:
-    """Exact solution of eq. 14 over T with (v, w) constant."""
-    if abs(w * T) < 1e-9:  # straight line (2nd-order term keeps it smooth as w -> 0)
-        mid = th + 0.5 * w * T
-        return x + v * T * math.cos(mid), y + v * T * math.sin(mid), th + w * T
-    th1 = th + w * T
-    rho = v / w
-    return x + rho * (math.sin(th1) - math.sin(th)), y - rho * (math.cos(th1) - math.cos(th)), th1
+    """Exact solution of eq. 14 over T with (v, w) constant.
+
+    The arc's chord has length v T sin(w T / 2) / (w T / 2) and points along the mid heading
+    th + w T / 2; this form equals (v/w)(sin th1 - sin th, cos th - cos th1) without its
+    cancellation when v/w is large (slow turns), and tends to the straight line as w -> 0.
+    """
+    half = 0.5 * w * T
+    mid = th + half
+    chord = v * T * (math.sin(half) / half if half != 0.0 else 1.0)
+    return x + chord * math.cos(mid), y + chord * math.sin(mid), th + w * T
 
 
 class ReferenceRobot:
@@ -119,18 +122,14 @@ class Sinusoid:
 
 @dataclass(frozen=True, slots=True)
 class FigureEight:
-    """A lemniscate of Gerono, x = a sin(phi), y = (a/2) sin(2 phi), phi = 2 pi t / period.
-
-    Starts at the origin heading at atan2(1, 1) / ... (see :attr:`initial_heading`).
+    """The speeds that trace a lemniscate of Gerono, x = a sin(phi), y = (a/2) sin(2 phi),
+    phi = 2 pi t / period. A reference robot started at heading 0 traces it turned by -45
+    degrees (the curve starts at 45 degrees); one period closes the figure.
     """
 
-    a: float = 1.5
-    period: float = 40.0
+    a: float = 1.0
+    period: float = 30.0
     name: str = "figure_eight"
-
-    @property
-    def initial_heading(self) -> float:
-        return math.atan2(1.0, 1.0)
 
     def __call__(self, t: float) -> tuple[float, float]:
         dphi = 2 * math.pi / self.period

@@ -57,7 +57,7 @@ def sigmoid(x: FloatArray | float, beta: float = 1.0) -> FloatArray:
 @kernel
 def _evaluate(
     xd: FloatArray,
-    beta: float,
+    beta: FloatArray,
     ia: IntArray,
     ib: IntArray,
     ic: IntArray,
@@ -76,7 +76,7 @@ def _evaluate(
     fac[_ZERO] = 0.0
     fac[_ONE] = 1.0
     for j in range(n_x):
-        fac[_SIG + j] = 0.5 * (1.0 + np.tanh(0.5 * beta * xd[j]))  # eq. 6: S(x_j)
+        fac[_SIG + j] = 0.5 * (1.0 + np.tanh(0.5 * beta[j] * xd[j]))  # eq. 6: S(x_j)
         fac[_LIN + j] = xd[j]
     n, L = Z.shape
     for i in range(n):
@@ -149,14 +149,20 @@ class NeuronSpec:
 
 @dataclass(frozen=True, slots=True)
 class RhonnStructure:
-    """The identifier's structure: one neuron per state, the sigmoid slope beta."""
+    """The identifier's structure: one neuron per state, and the sigmoid slope of each state.
+
+    beta_j scales S(x_j) = 1 / (1 + exp(-beta_j x_j)) so that the sigmoid varies over the
+    state's working range instead of saturating (which makes the terms collinear).
+    """
 
     neurons: tuple[NeuronSpec, ...]
-    beta: float = 1.0
+    beta: tuple[float, ...] = (1.0,) * N_STATES
 
     def __post_init__(self) -> None:
         if tuple(nr.state for nr in self.neurons) != tuple(range(N_STATES)):
             raise ValueError("the structure needs one neuron per state, in state order")
+        if len(self.beta) != N_STATES or not all(b > 0 and math.isfinite(b) for b in self.beta):
+            raise ValueError("beta needs one positive slope per state")
 
     def describe(self) -> str:
         """A human-readable table of the structure (used in docs/method.md)."""
@@ -172,19 +178,22 @@ class RhonnStructure:
         return "\n".join(lines)
 
 
-def default_structure(geometry: Geometry, T: float) -> RhonnStructure:
+def default_structure(
+    geometry: Geometry, T: float, *, beta: tuple[float, ...] = (1.0,) * N_STATES
+) -> RhonnStructure:
     """The RHONN used everywhere in hd2ctl (docs/method.md §2.2, table 1).
 
     Pose neurons know the kinematics through the geometry (r, R) and T; the velocity neurons
-    carry a fixed weight 50 T on their own motor current, the current neurons 500 T on their
-    own voltage: only the input *sign structure* and the sample time, no plant parameter.
+    carry a fixed weight 50 T on their own motor current, the current neurons 1000 T on their
+    own voltage: only the input *sign structure*, the sample time and an upper bound on the
+    input gains of the robot class, no plant parameter (docs/method.md §2.3).
     """
     if not (T > 0 and math.isfinite(T)):
         raise ValueError(f"sample time T must be positive, got {T}")
     r, R = geometry.r, geometry.R
     a = T * r / 2.0  # T r/2
     b = T * r / (2.0 * R)  # T r/(2R)
-    w_v, w_i = 50.0 * T, 500.0 * T
+    w_v, w_i = 50.0 * T, 1000.0 * T  # input gains: deliberately larger than any HD2-class motor's
 
     def pose(j: int, couplings: tuple[Coupling, ...]) -> NeuronSpec:
         # x_j(k+1) = x_j(k) + (kinematics, known geometry) + w^T z: the trained part only
@@ -193,8 +202,11 @@ def default_structure(geometry: Geometry, T: float) -> RhonnStructure:
         return NeuronSpec(j, terms, (Coupling("state", j, 1.0), *couplings))
 
     def speed(j: int, other: int, current: int) -> NeuronSpec:
+        # v_j(k+1) = v_j(k) + w^T z + 50 T i_j: the speed persists (fixed weight 1) and the
+        # trained terms learn its change; see docs/method.md §2.3 for why
         terms = (Term((j,)), Term((j, other)), Term((other,)), Term(), Term(linear=j))
-        return NeuronSpec(j, terms, (Coupling("state", current, w_v),))
+        fixed = (Coupling("state", j, 1.0), Coupling("state", current, w_v))
+        return NeuronSpec(j, terms, fixed)
 
     def current(j: int, speed_j: int, u: int) -> NeuronSpec:
         terms = (Term((j,)), Term((speed_j,)), Term((j, speed_j)), Term(), Term(linear=j))
@@ -209,7 +221,8 @@ def default_structure(geometry: Geometry, T: float) -> RhonnStructure:
             speed(V2, V1, I2),
             current(I1, V1, 0),
             current(I2, V2, 1),
-        )
+        ),
+        beta=beta,
     )
 
 
@@ -284,7 +297,7 @@ class RhonnIdentifier:
         if delay < 0:
             raise ValueError(f"delay l must be >= 0, got {delay}")
         self.structure = structure
-        self._beta = structure.beta
+        self._beta = np.array(structure.beta, dtype=np.float64)
         self._build_tables(structure)
         self._ekf = DecoupledEkf(self._mask, ekf or EkfParams(), np.random.default_rng(seed))
         self._delay = delay
@@ -409,39 +422,44 @@ class RhonnIdentifier:
         self._Z = None
         return Observation(x_used.copy(), error, trained, meas is not None, reset)
 
+    def _evaluate_at(self, xd: FloatArray) -> tuple[FloatArray, IdentifiedModel]:
+        n, L = self._mask.shape
+        Z, f, drift = np.empty((n, L)), np.empty(n), np.empty(n)
+        G = np.empty(self._G_const.shape)
+        a, b, c = self._idx
+        _evaluate(
+            xd,
+            self._beta,
+            a,
+            b,
+            c,
+            self._ekf.W,
+            self._G_const,
+            self._G_cos,
+            self._G_sin,
+            self._factors,
+            Z,
+            f,
+            G,
+            drift,
+        )
+        return Z, IdentifiedModel(f, G[:, :N_STATES], G[:, N_STATES:], xd, drift)
+
     def model(self) -> IdentifiedModel:
-        """The identified affine model at this tick (needs :meth:`observe` first)."""
+        """The identified affine model at this tick, at x(k - l) (needs :meth:`observe`)."""
         if self._model is None:
             if not self._history:
                 raise RuntimeError("observe() must be called before model()")
-            xd = self._history[0]  # x(k - l)
-            n, L = self._mask.shape
-            Z, f, G, drift = (
-                np.empty((n, L)),
-                np.empty(n),
-                np.empty(self._G_const.shape),
-                np.empty(n),
-            )
-            a, b, c = self._idx
-            _evaluate(
-                xd,
-                self._beta,
-                a,
-                b,
-                c,
-                self._ekf.W,
-                self._G_const,
-                self._G_cos,
-                self._G_sin,
-                self._factors,
-                Z,
-                f,
-                G,
-                drift,
-            )
-            self._Z = Z
-            self._model = IdentifiedModel(f, G[:, :N_STATES], G[:, N_STATES:], xd, drift)
+            self._Z, self._model = self._evaluate_at(self._history[0])
         return self._model
+
+    def model_at(self, x: npt.ArrayLike) -> IdentifiedModel:
+        """The identified model with the current weights at any state x; no side effects.
+
+        Used to roll the model forward (the controller's next-block step, the predictor).
+        """
+        xd = np.array(x, dtype=np.float64).reshape(N_STATES)
+        return self._evaluate_at(xd)[1]
 
     def predict(self, u: npt.ArrayLike) -> FloatArray:
         """xhat(k+1) for the input u(k) that is being applied (eq. 4); kept for training."""
