@@ -149,7 +149,6 @@ class RobotLink:
         self._hello_wanted = True
         self._latest: Packet | None = None
         self._latest_arrival: float | None = None
-        self._latest_seq: int | None = None
         self._unread = False
         self._echo: tuple[int, int, int] | None = None  # (seq, timestamp_us, arrival_us)
         self._status_counts: dict[StatusFlags, int] = {f: 0 for f in StatusFlags}
@@ -283,7 +282,7 @@ class RobotLink:
             if self._session is not None:
                 log.info("link: robot session changed %08x -> %08x", self._session, session)
                 self.monitor.reset_sequence()
-                self._latest_seq = None
+                self._hello_wanted = True  # a restarted robot forgot the proposed settings
             self._session = session
             if self._replay is not None:
                 self._replay.reset()
@@ -314,7 +313,6 @@ class RobotLink:
         if arrival is Arrival.NEW:
             self._latest = packet
             self._latest_arrival = now
-            self._latest_seq = header.seq
             self._unread = True
             self._echo = (header.seq, header.timestamp_us, now_us)
             for flag in StatusFlags:

@@ -16,8 +16,8 @@ sample starts within microseconds of its deadline instead of the ~0.1-1 ms that 
 timer gives. The robot clock is ``perf_counter()`` since start, in µs. A boundary passed by a
 whole period before the loop got to it (the process was descheduled) is run without sending
 telemetry (the plant still advances, the sample index moves on) and counted in ``overruns``:
-late periods are skipped, not sent late. The lateness of every sample (start time minus
-deadline) is kept for :meth:`RobotEmulator.status`.
+late periods are skipped, not sent late. The lateness of every boundary, skipped ones
+included (start time minus deadline), is kept for :meth:`RobotEmulator.status`.
 
 Embedded in the service process the loop shares the GIL with everything else, and a thread
 waiting for the GIL can wait up to ``sys.getswitchinterval()`` (5 ms by default) behind a
@@ -277,13 +277,12 @@ class RobotEmulator:
                 self.downlink.submit((rx.reply, addr), now)
         period_us = fw.period_us
         while now_us >= fw.next_sample_us + period_us:  # a whole period late: skip it
+            self._record_lateness(now - fw.next_sample_us * 1e-6)
             fw.sample(now_us, emit=False)
             self._overruns += 1
         if now_us >= fw.next_sample_us:
-            late = now - fw.next_sample_us * 1e-6
+            self._record_lateness(now - fw.next_sample_us * 1e-6)
             datagram = fw.sample(now_us)
-            self._lateness[self._n_late % _LATENESS_RING] = late
-            self._n_late += 1
             self._loop_wall = now
             self._loop_cpu = time.thread_time() - self._cpu0[2]
             if datagram is not None and self._peer is not None:
@@ -296,6 +295,10 @@ class RobotEmulator:
                 sock.sendto(data, addr)
             except OSError:
                 self._send_errors += 1
+
+    def _record_lateness(self, late: float) -> None:
+        self._lateness[self._n_late % _LATENESS_RING] = late
+        self._n_late += 1
 
     # ------------------------------------------------------- control channel
 
@@ -438,7 +441,7 @@ class RobotEmulator:
         wall = time.perf_counter() - wall0 if wall0 else 0.0
         loop_wall = self._loop_wall
         return {
-            "samples": self._n_late,
+            "boundaries": self._n_late,
             "overruns": self._overruns,
             "lateness": _quantiles(self._lateness[:n]),
             "wall_s": wall,
