@@ -48,9 +48,21 @@ class ModelSource(Protocol):
 def inverse_optimal_law(
     f: FloatArray, g: FloatArray, x_ref: FloatArray, P: FloatArray, R: FloatArray
 ) -> FloatArray:
-    """w* = -1/2 [R + 1/2 g^T P g]^-1 g^T P (f - x_ref)  (eq. 18); f, x_ref (m,), g (m, p)."""
+    """w* = -1/2 [R + 1/2 g^T P g]^-1 g^T P (f - x_ref)  (eq. 18); f, x_ref (2,), g (2, 2).
+
+    The 2x2 system is solved in closed form (Cramer's rule): numpy's general solver costs
+    ten times more for a block this small.
+    """
     gTP = g.T @ P
-    return np.asarray(-0.5 * np.linalg.solve(R + 0.5 * gTP @ g, gTP @ (f - x_ref)))
+    A = R + 0.5 * (gTP @ g)
+    b = gTP @ (f - x_ref)
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]  # > 0: A is SPD (R > 0, P > 0)
+    return np.array(
+        [
+            -0.5 * (A[1, 1] * b[0] - A[0, 1] * b[1]) / det,
+            -0.5 * (A[0, 0] * b[1] - A[1, 0] * b[0]) / det,
+        ]
+    )
 
 
 def preview(reference: Reference, dt: float) -> Reference:

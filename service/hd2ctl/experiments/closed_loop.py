@@ -5,9 +5,8 @@ the embedded emulator in cli.py). The wall is kept all the same: the laptop side
 identifier, controllers) is built from the geometry and the sample time only, and sees the
 plant only through :class:`~hd2ctl.types.Measurement`.
 
-The simulated link (docs/results.md): the measurement reaches the laptop ``delay_ticks``
-ticks after the robot sampled it, and each one is lost with probability ``loss``; a lost
-sample makes the tick run on the identifier's prediction.
+The simulated link (docs/results.md) has a delay in ticks and a loss probability per
+direction, and the robot holds the newest command it has until its watchdog stops it.
 """
 
 from __future__ import annotations
@@ -23,7 +22,7 @@ from hd2ctl.control.gains import (
     KinematicGains,
     SuperTwistingGains,
 )
-from hd2ctl.control.inverse_optimal import InverseOptimalController
+from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.reference import ReferenceRobot, VelocityProfile
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.identification.ekf import EkfParams
@@ -35,7 +34,7 @@ from hd2ctl.robot.plant import (
     SensorModel,
     TrackedRobotPlant,
 )
-from hd2ctl.runtime.engine import ControlEngine
+from hd2ctl.runtime.engine import ControlEngine, PresentModel
 from hd2ctl.types import N_STATES, Controller, FloatArray, Geometry, Measurement
 
 
@@ -49,6 +48,8 @@ class ControllerSettings:
     ekf: EkfParams = field(default_factory=EkfParams)
     u_limit: float = 24.0
     identifier_delay: int = 0
+    aligned: bool = True  # train on the pairs the telemetry reports (engine docstring)
+    compensate: bool = False  # act on the state predicted across the delay (issue 8)
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,8 +64,10 @@ class Scenario:
     plant: PlantParams = field(default_factory=PlantParams)
     settings: ControllerSettings = field(default_factory=ControllerSettings)
     sensor: SensorModel | None = None
-    delay_ticks: int = 0
-    loss: float = 0.0
+    delay_up: int = 0  # ticks from the robot's sample to the laptop
+    delay_down: int = 0  # ticks from the laptop's command to the robot
+    loss_up: float = 0.0  # probability that a sample is lost
+    loss_down: float = 0.0  # probability that a command is lost
     parameter_change: ParameterChange | None = None
     disturbance: DisturbanceTorque | None = None
     x0: tuple[float, ...] = (0.0,) * N_STATES
@@ -79,23 +82,27 @@ class Trace:
 
     t: FloatArray
     x: FloatArray  # the plant's true state at tick k
-    x_meas: FloatArray  # the sample the laptop received at tick k (NaN when lost)
-    xhat: FloatArray  # the identifier's prediction of that sample, made at tick k-1
+    x_meas: FloatArray  # the newest sample the laptop received at tick k (NaN: none)
+    xhat: FloatArray  # the identifier's prediction of that sample
+    ident_error: FloatArray  # sample minus prediction (NaN when not available)
+    x_used: FloatArray  # the state the controller acted on
     ref: FloatArray  # (x_r, y_r, theta_r, v_r, omega_r)
     u: FloatArray  # the commands sent
-    lost: FloatArray  # 1 when the tick ran on the prediction
+    u_applied: FloatArray  # the voltages the robot applied over [k, k+1]
+    lost: FloatArray  # 1 when no sample arrived at tick k
+    horizon: FloatArray  # commands rolled over to predict the present
     chi2_ref: FloatArray  # desired sprocket speeds
 
 
 def build_controllers(
-    geometry: Geometry, T: float, settings: ControllerSettings, identifier: RhonnIdentifier
+    geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
 ) -> dict[str, Controller]:
     """The two controllers with the settings; only geometry and T describe the robot."""
     return {
         "inverse_optimal": InverseOptimalController(
             geometry,
             T,
-            identifier,
+            model,
             kinematic=settings.kinematic,
             gains=settings.inverse_optimal,
             u_limit=settings.u_limit,
@@ -111,7 +118,14 @@ def build_controllers(
 
 
 def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Trace:
-    """Run the scenario; ``progress(ticks)`` is called every 500 ticks."""
+    """Run the scenario; ``progress(ticks)`` is called every 500 ticks.
+
+    Robot and laptop tick together every T. At tick k the robot samples x(k) and sends it
+    (it arrives ``delay_up`` ticks later unless lost); the laptop runs one engine tick on the
+    samples that arrived and sends command k (it arrives ``delay_down`` ticks later unless
+    lost); the robot applies the newest command it holds over [k, k+1], or zero volts once
+    no command has arrived for its watchdog time (100 ms).
+    """
     rng = np.random.default_rng(sc.seed)
     plant = TrackedRobotPlant(
         sc.plant,
@@ -120,70 +134,98 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         parameter_change=sc.parameter_change,
     )
     geometry = sc.plant.geometry  # the one thing the laptop side is told about the robot
-    identifier = RhonnIdentifier(
-        default_structure(geometry, sc.T),
-        sc.settings.ekf,
-        delay=sc.settings.identifier_delay,
-        seed=sc.seed,
-    )
-    engine = ControlEngine(
-        identifier, build_controllers(geometry, sc.T, sc.settings, identifier), sc.controller
-    )
+    engine = build_engine(geometry, sc.T, sc.settings, sc.controller, seed=sc.seed)
     ref_robot = ReferenceRobot(x0=sc.x0[0], y0=sc.x0[1], theta0=sc.x0[2])
+    watchdog_ticks = max(1, round(0.1 / sc.T))
 
     n = round(sc.duration / sc.T)
-    out_x = np.empty((n, N_STATES))
-    out_meas = np.full((n, N_STATES), np.nan)
-    out_xhat = np.full((n, N_STATES), np.nan)
-    out_ref = np.empty((n, 5))
-    out_u = np.empty((n, 2))
-    out_lost = np.zeros(n)
-    out_chi2 = np.zeros((n, 2))
-    in_flight: deque[FloatArray] = deque()
-    xhat_prev = np.full(N_STATES, np.nan)
+    tr = {
+        "x": np.empty((n, N_STATES)),
+        "x_meas": np.full((n, N_STATES), np.nan),
+        "xhat": np.full((n, N_STATES), np.nan),
+        "ident_error": np.full((n, N_STATES), np.nan),
+        "x_used": np.empty((n, N_STATES)),
+        "ref": np.empty((n, 5)),
+        "u": np.empty((n, 2)),
+        "u_applied": np.empty((n, 2)),
+        "lost": np.zeros(n),
+        "horizon": np.zeros(n),
+        "chi2_ref": np.zeros((n, 2)),
+    }
+    uplink: deque[tuple[int, Measurement]] = deque()
+    downlink: deque[tuple[int, int, FloatArray]] = deque()
+    held_seq, held_u, last_rx = -1, np.zeros(2), 0
+    applied_seq, u_applied = -1, np.zeros(2)  # what the robot applied over [k-1, k]
     for k in range(n):
-        t = k * sc.T
+        # robot: sample and send
         x_true = plant.x
         y = sc.sensor.measure(x_true, rng) if sc.sensor is not None else x_true
-        in_flight.append(y)
-        sample = in_flight.popleft() if len(in_flight) > sc.delay_ticks else None
-        if sample is not None and sc.loss > 0 and rng.random() < sc.loss:
-            sample = None
-        ref_robot.set_velocity(*sc.profile(t))
+        if not (sc.loss_up > 0 and rng.random() < sc.loss_up):
+            meas = Measurement(
+                t=k * sc.T, x=y, u_applied=u_applied, seq=k, applied_command_seq=applied_seq
+            )
+            uplink.append((k + sc.delay_up, meas))
+        # laptop: one tick on what arrived
+        samples = []
+        while uplink and uplink[0][0] <= k:
+            samples.append(uplink.popleft()[1])
+        ref_robot.set_velocity(*sc.profile(k * sc.T))
         reference = ref_robot.reference()
-        meas = None if sample is None else Measurement(t=t, x=sample, seq=k)
-        out = engine.tick(meas, reference)
+        out = engine.tick(samples, reference)
+        if not (sc.loss_down > 0 and rng.random() < sc.loss_down):
+            downlink.append((k + sc.delay_down, out.seq, np.array(out.command.u)))
+        # robot: take in commands, watchdog, apply over [k, k+1]
+        while downlink and downlink[0][0] <= k:
+            _, seq, u = downlink.popleft()
+            last_rx = k
+            if seq > held_seq:
+                held_seq, held_u = seq, u
+        if k - last_rx >= watchdog_ticks:
+            applied_seq, u_cmd = -1, np.zeros(2)
+        else:
+            applied_seq, u_cmd = held_seq, held_u
+        plant.step(u_cmd, sc.T)
+        u_applied = plant.u_applied
 
-        out_x[k] = x_true
-        if sample is not None:
-            out_meas[k] = sample
-        out_xhat[k] = xhat_prev
-        xhat_prev = out.xhat_next
-        out_ref[k] = (
+        tr["x"][k] = x_true
+        if out.sample is not None:
+            tr["x_meas"][k] = out.sample
+        tr["xhat"][k] = out.xhat_sample
+        tr["ident_error"][k] = out.ident_error
+        tr["x_used"][k] = out.x_used
+        tr["ref"][k] = (
             reference.x_r,
             reference.y_r,
             reference.theta_r,
             reference.v_r,
             reference.omega_r,
         )
-        out_u[k] = out.command.u
-        out_lost[k] = 0.0 if out.measured else 1.0
-        ctrl = engine.controllers[engine.active]
-        out_chi2[k] = getattr(ctrl, "chi2_ref", np.zeros(2))
-
-        plant.step(out.command.u, sc.T)
+        tr["u"][k] = out.command.u
+        tr["u_applied"][k] = u_applied
+        tr["lost"][k] = 0.0 if out.measured else 1.0
+        tr["horizon"][k] = out.horizon
+        tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
         ref_robot.advance(sc.T)
         if progress is not None and (k + 1) % 500 == 0:
             progress(500)
     if progress is not None:
         progress(n % 500)
-    return Trace(
-        t=np.arange(n, dtype=np.float64) * sc.T,
-        x=out_x,
-        x_meas=out_meas,
-        xhat=out_xhat,
-        ref=out_ref,
-        u=out_u,
-        lost=out_lost,
-        chi2_ref=out_chi2,
+    return Trace(t=np.arange(n, dtype=np.float64) * sc.T, **tr)
+
+
+def build_engine(
+    geometry: Geometry, T: float, settings: ControllerSettings, controller: str, *, seed: int
+) -> ControlEngine:
+    """The laptop side, from the geometry, the sample time and the settings only."""
+    identifier = RhonnIdentifier(
+        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
+    )
+    model = PresentModel(identifier)
+    return ControlEngine(
+        identifier,
+        build_controllers(geometry, T, settings, model),
+        controller,
+        model,
+        aligned=settings.aligned,
+        compensate=settings.compensate,
     )

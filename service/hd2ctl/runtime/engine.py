@@ -1,64 +1,136 @@
-"""One control tick, pure and synchronous: measurement -> identifier -> controller -> command.
+"""One control tick, pure and synchronous: samples -> identifier -> controller -> command.
 
 The engine owns the identifier and the controllers; the fixed-period loop (runtime/loop.py)
 and the offline experiments (experiments/) both call :meth:`ControlEngine.tick` once per
 period, so the service and ``hd2ctl reproduce`` run the very same code. It knows nothing of
-sockets or clocks.
+sockets or clocks. docs/method.md §6 states both schemes.
 
-Per tick k (docs/method.md §6):
-  1. observe: x(k) from the newest telemetry, or None when none arrived (lost). The
-     identifier trains on it when it can and otherwise continues from its own prediction.
-  2. control: the active controller computes u(k) from x_used(k) and the reference.
-  3. predict: the identifier predicts xhat(k+1) for u(k) (kept for the next training step).
+Paper scheme (``aligned=False``), as the paper runs it over WiFi, per tick k:
+  1. observe the newest sample as x(k) (or None when none arrived: run on the prediction);
+  2. the controller computes u(k) from it; 3. predict xhat(k+1) for u(k).
+  With a delayed link this trains on pairs of a delayed state and the current command.
+
+Aligned scheme (``aligned=True``, the default), per tick:
+  1. every new sample j, in order, trains the identifier on its true pair
+     (x(j-1), u applied during j-1 -> j) -> x(j), as the telemetry reports it (eq. 22);
+     a sample that never arrived is replaced by the prediction and not trained on;
+  2. with ``compensate``, the identified model is rolled forward from the newest sample over
+     the commands still in flight (sent, not yet applied as far as the robot has told us), to
+     the instant the new command will start acting (eq. 23); the controller acts on that
+     predicted present. Without it, the controller acts on the newest sample.
 A non-finite command or prediction is a numeric fault: zero volts, and the caller is told.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from hd2ctl.identification.rhonn import RhonnIdentifier
+from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
 from hd2ctl.types import N_STATES, Command, Controller, FloatArray, Measurement, Reference
+
+
+class PresentModel:
+    """The model the controllers design on: the identifier's, at the state the tick runs on.
+
+    In the paper scheme that is the identifier's own regressor state; in the compensated
+    scheme the engine sets the predicted present state before calling the controller.
+    """
+
+    def __init__(self, identifier: RhonnIdentifier) -> None:
+        self._identifier = identifier
+        self._x: FloatArray | None = None
+
+    def set_state(self, x: FloatArray | None) -> None:
+        self._x = x
+
+    def model(self) -> IdentifiedModel:
+        if self._x is None:
+            return self._identifier.model()
+        return self._identifier.model_at(self._x)
+
+    def model_at(self, x: npt.ArrayLike) -> IdentifiedModel:
+        return self._identifier.model_at(x)
 
 
 @dataclass(frozen=True, slots=True)
 class TickOutput:
     """What one tick produced (all SI units).
 
-    x_used: the state the tick ran on (measured, or predicted when the sample was missing);
-    xhat_next: the identifier's prediction of the next sample; ident_error: e(k) =
-    x(k) - xhat(k) (NaN when there was no sample); command: the voltages sent; fault: a
-    short reason when the tick hit a numeric fault (the command is then zero).
+    x_used: the state the controller acted on (the newest sample, a prediction when samples
+    were missing, or the predicted present when compensating); sample: the newest sample's
+    state (None when nothing arrived this tick); xhat_sample: the identifier's prediction
+    of that sample; ident_error: e = sample - xhat_sample (NaN when not available);
+    horizon: commands rolled over (the measured delay in ticks when compensating);
+    command: the voltages sent; fault: a reason when the tick hit a numeric fault.
     """
 
     x_used: FloatArray
-    measured: bool
-    trained: bool
+    sample: FloatArray | None
+    xhat_sample: FloatArray
     ident_error: FloatArray
-    xhat_next: FloatArray
+    trained: int
+    missing: int
+    horizon: int
     command: Command
+    seq: int
     controller: str
     fault: str | None = None
 
+    @property
+    def measured(self) -> bool:
+        return self.sample is not None
+
+
+_NAN = np.full(N_STATES, np.nan)
+_NAN.flags.writeable = False
+
+
+@dataclass(frozen=True, slots=True)
+class _Taken:
+    """The newest sample taken in: state, its prediction, the error, counts."""
+
+    x_used: FloatArray
+    xhat: FloatArray
+    error: FloatArray
+    trained: int
+    missing: int
+
 
 class ControlEngine:
-    """Runs ticks and switches controllers at tick boundaries without a bump."""
+    """Runs ticks, keeps the command history, switches controllers without a bump."""
 
     def __init__(
         self,
         identifier: RhonnIdentifier,
         controllers: Mapping[str, Controller],
         active: str,
+        model: PresentModel,
+        *,
+        aligned: bool = True,
+        compensate: bool = False,
+        max_horizon: int = 64,
     ) -> None:
         if active not in controllers:
             raise ValueError(f"unknown controller {active!r}")
         self.identifier = identifier
         self.controllers = dict(controllers)
+        self.model = model
+        self.aligned = aligned
+        self.compensate = compensate
+        self.max_horizon = max_horizon
         self._active = active
         self._u_last = np.zeros(2)
+        self._seq = -1  # sequence number of the last command sent
+        self._sent: deque[tuple[int, FloatArray]] = deque(maxlen=max_horizon + 1)
+        self._last_sample = -1  # sequence number of the newest sample taken in
+        self._last_applied = -1  # the command the robot applied up to that sample
+        self._xhat_next: FloatArray | None = None  # paper scheme: prediction of next sample
+        self._x_newest = np.zeros(N_STATES)  # aligned scheme: state at the newest sample
 
     @property
     def active(self) -> str:
@@ -76,38 +148,112 @@ class ControlEngine:
             self.controllers[name].reset(self._u_last)
             self._active = name
 
+    def reset_identifier(self) -> None:
+        """Fresh weights; the next sample starts a new training history."""
+        self.identifier.reset()
+        self._xhat_next = None
+        self._last_sample = -1
+
+    # --- the two ways of taking samples in ----------------------------------------------
+    def _take_paper(self, samples: Sequence[Measurement]) -> _Taken:
+        newest = max(samples, key=lambda s: s.seq) if samples else None
+        xhat = self._xhat_next if self._xhat_next is not None else _NAN
+        obs = self.identifier.observe(None if newest is None else newest.x)
+        return _Taken(obs.x_used, xhat, obs.error, int(obs.trained), int(newest is None))
+
+    def _command_after(self, seq: int) -> FloatArray:
+        """The command the robot held after applying ``seq`` (our best guess of the next)."""
+        for s, u in self._sent:
+            if s > seq:
+                return u
+        return self._u_last
+
+    def _take_aligned(self, samples: Sequence[Measurement]) -> _Taken | None:
+        taken: _Taken | None = None
+        for s in sorted(samples, key=lambda m: m.seq):
+            if s.seq <= self._last_sample:
+                continue  # a duplicate or a sample older than one already used: never paired
+            xhat = _NAN
+            missing = 0
+            if self._last_sample >= 0:
+                for _ in range(min(s.seq - self._last_sample - 1, self.max_horizon)):
+                    # a lost sample: step the model over it with our best guess of the
+                    # voltages, and do not train on it (nor on the pair that follows)
+                    self.identifier.predict(self._command_after(self._last_applied))
+                    self.identifier.observe(None)
+                    missing += 1
+                xhat = self.identifier.predict(s.u_applied)  # eq. 22: (x(j-1), u(j-1 -> j))
+            obs = self.identifier.observe(s.x)
+            trained = int(obs.trained) + (taken.trained if taken else 0)
+            missing += taken.missing if taken else 0
+            taken = _Taken(obs.x_used, xhat, obs.error, trained, missing)
+            self._last_sample = s.seq
+            if s.applied_command_seq >= 0:
+                self._last_applied = s.applied_command_seq
+        return taken
+
+    def _present(self, x_newest: FloatArray) -> tuple[FloatArray, int]:
+        """Roll the model from the newest sample over the commands in flight (eq. 23)."""
+        x = x_newest
+        horizon = 0
+        for s, u in self._sent:
+            if s > self._last_applied:
+                x = self.identifier.model_at(x).predict(u)
+                horizon += 1
+        return x, horizon
+
     def tick(
-        self, measurement: Measurement | None, reference: Reference, *, armed: bool = True
+        self, samples: Sequence[Measurement], reference: Reference, *, armed: bool = True
     ) -> TickOutput:
-        """One tick. With ``armed`` False the identifier still runs but the command is zero."""
-        x = None if measurement is None else measurement.x
-        obs = self.identifier.observe(x)
+        """One tick on the samples that arrived since the last one (in any order).
+
+        With ``armed`` False the identifier still runs but the command is zero.
+        """
+        horizon = 0
+        if self.aligned:
+            taken = self._take_aligned(samples)
+            if taken is not None:
+                self._x_newest = taken.x_used
+            x_used = self._x_newest
+            if self.compensate and self._last_sample >= 0:
+                x_used, horizon = self._present(self._x_newest)
+        else:
+            taken = self._take_paper(samples)
+            x_used = taken.x_used
+        self.model.set_state(x_used if self.aligned else None)
+
         fault: str | None = None
         command = Command.zero()
         if armed:
-            used = Measurement(
-                t=0.0 if measurement is None else measurement.t,
-                x=obs.x_used,
-                seq=-1 if measurement is None else measurement.seq,
-            )
+            used = Measurement(t=0.0, x=x_used, seq=self._last_sample)
             try:
                 command = self.controllers[self._active].update(used, reference)
             except (FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
                 fault, command = f"controller: {exc}", Command.zero()
-        xhat = self.identifier.predict(command.u)
-        if not np.isfinite(xhat).all():
+        if not self.aligned:
+            self._xhat_next = self.identifier.predict(command.u)
+            if not np.isfinite(self._xhat_next).all():
+                fault = fault or "identifier: non-finite prediction"
+                command = Command.zero()
+                self.reset_identifier()
+        elif not np.isfinite(x_used).all():
             fault = fault or "identifier: non-finite prediction"
             command = Command.zero()
-            self.identifier.reset()
-            xhat = np.full(N_STATES, np.nan)
+            self.reset_identifier()
+        self._seq += 1
+        self._sent.append((self._seq, np.array(command.u)))
         self._u_last = np.array(command.u)
+        newest = max(samples, key=lambda s: s.seq).x if samples else None
         return TickOutput(
-            x_used=obs.x_used,
-            measured=obs.measured,
-            trained=obs.trained,
-            ident_error=obs.error,
-            xhat_next=xhat,
+            x_used=np.array(x_used),
+            sample=None if newest is None else np.array(newest),
+            xhat_sample=_NAN if taken is None else taken.xhat,
+            ident_error=_NAN if taken is None else taken.error,
+            trained=0 if taken is None else taken.trained,
+            missing=0 if taken is None else taken.missing,
+            horizon=horizon,
             command=command,
+            seq=self._seq,
             controller=self._active,
             fault=fault,
         )

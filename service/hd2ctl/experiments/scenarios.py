@@ -1,0 +1,105 @@
+"""The paper's scenarios as we rebuild them (docs/results.md describes each).
+
+Every scenario runs on the plant given (the default HD2-like one unless ``--plant``); the
+laptop side is configured from :data:`TUNED` only, the same for every plant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.reference import FigureEight, PiecewiseLinear, Sinusoid, Steps
+from hd2ctl.experiments.closed_loop import ControllerSettings, Scenario
+from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
+
+# Settings found by tests/bench/tune_controllers.py (docs/results.md, "Tuning"); the same
+# kinematic gains for both controllers, each controller's own gains tuned on its own.
+TUNED = ControllerSettings(
+    kinematic=KinematicGains(k_x=3.0, k_y=20.0, k_theta=5.0),
+    inverse_optimal=InverseOptimalGains(
+        P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e5 * np.eye(2), R_i=np.eye(2)
+    ),
+    super_twisting=SuperTwistingGains(k1=6.0, k2=100.0),
+)
+
+SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)
+COMPARISON_PROFILE = PiecewiseLinear(
+    (
+        (0.0, 0.0, 0.0),
+        (1.0, 0.3, 0.0),
+        (5.0, 0.3, 0.4),
+        (8.0, 0.4, -0.4),
+        (12.0, 0.2, 0.0),
+        (16.0, 0.4, 0.3),
+        (20.0, 0.3, 0.0),
+    ),
+    name="comparison",
+)
+REALTIME_1_PROFILE = Steps(
+    ((0.0, 0.25, 0.0), (4.0, 0.25, 0.3), (8.0, 0.35, 0.0), (12.0, 0.35, -0.3), (16.0, 0.2, 0.0)),
+    name="realtime_1",
+)
+REALTIME_2_PROFILE = FigureEight(a=1.0, period=20.0, name="realtime_2")
+
+
+def paper_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
+    """simulation, comparison x2, realtime_1, realtime_2: the paper's five runs."""
+    realtime = dict(
+        T=3e-3,
+        duration=20.0,
+        plant=plant,
+        settings=TUNED,
+        sensor=SensorModel.hd2_like(),
+        delay_up=1,
+        delay_down=1,
+        loss_up=0.05,
+        parameter_change=ParameterChange(10.0, replace(plant, m=plant.m * 1.4, d=plant.d * 1.5)),
+        seed=seed,
+    )
+    return [
+        Scenario(
+            "simulation",
+            "inverse_optimal",
+            T=1e-3,
+            duration=20.0,
+            profile=SIMULATION_PROFILE,
+            plant=plant,
+            settings=TUNED,
+            seed=seed,
+            description="T = 1 ms, noise-free, the prototype's sinusoidal references",
+        ),
+        *(
+            Scenario(
+                f"comparison_{name}",
+                name,
+                T=1e-3,
+                duration=20.0,
+                profile=COMPARISON_PROFILE,
+                plant=plant,
+                settings=TUNED,
+                seed=seed,
+                description="T = 1 ms, noise-free, piecewise-linear references, "
+                f"{name.replace('_', ' ')}",
+            )
+            for name in ("inverse_optimal", "super_twisting")
+        ),
+        Scenario(
+            "realtime_1",
+            "inverse_optimal",
+            profile=REALTIME_1_PROFILE,
+            description="T = 3 ms, HD2 sensor noise and quantisation, 24 V saturation, "
+            "2-tick (6 ms) delay, 5% random loss, +40% mass and +50% friction at 10 s; "
+            "step references",
+            **realtime,  # type: ignore[arg-type]
+        ),
+        Scenario(
+            "realtime_2",
+            "inverse_optimal",
+            profile=REALTIME_2_PROFILE,
+            description="as realtime_1 with figure-eight references",
+            **realtime,  # type: ignore[arg-type]
+        ),
+    ]
