@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import select
 import socket
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -25,7 +28,20 @@ import numpy as np
 import pytest
 
 from hd2ctl.link.monitor import LinkState, MonitorConfig
-from hd2ctl.link.protocol import StatusFlags, encode, make_telemetry
+from hd2ctl.link.protocol import (
+    HEADER_SIZE,
+    NO_SEQ,
+    Capabilities,
+    CommandFlags,
+    CommandPayload,
+    HelloPayload,
+    Packet,
+    StatusFlags,
+    decode,
+    encode,
+    make_hello_ack,
+    make_telemetry,
+)
 from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.types import Command
 
@@ -257,8 +273,8 @@ async def test_transport_counts_and_drops_bad_packets_and_never_raises() -> None
     assert snap.drops["truncated"] == 5
     assert link.internal_errors == 0
     assert seen.fresh > 100  # the link kept working throughout
-    # From another address the robot's answer is the codec's: counted by reason.
-    assert (robot["bad_crc"], robot["bad_magic"], robot["truncated"]) == (1, 1, 1)
+    # Not from its peer: the robot drops them unread.
+    assert robot["wrong_source"] == 3
 
 
 async def test_signed_link_works_and_the_robot_drops_unsigned_commands() -> None:
@@ -279,5 +295,81 @@ async def test_signed_link_works_and_the_robot_drops_unsigned_commands() -> None
             await unsigned.close()
     assert signed.hello_ack is not None
     assert seen.fresh > 100
-    assert status["firmware"]["rejected"]["unsigned"] >= 10  # the HELLO too
+    rejected = status["firmware"]["rejected"]
+    assert rejected["unsigned"] >= 1  # its HELLO: so it never became the peer ...
+    assert rejected["wrong_source"] >= 10  # ... and its commands are not heard
     assert status["firmware"]["u_applied"][0] < 7.0  # never the unsigned 24 V
+
+
+def _with_nan_x(datagram: bytes) -> bytes:
+    """The TELEMETRY with x = NaN and a correct CRC."""
+    body = bytearray(datagram[:-4])
+    struct.pack_into("<f", body, HEADER_SIZE + 16, math.nan)
+    return bytes(body) + struct.pack("<I", zlib.crc32(body))
+
+
+async def test_link_keeps_the_newest_telemetry_echoes_it_and_follows_the_hello_ack() -> None:
+    """Against a hand-driven 'robot' socket: the transport's own rules, packet by packet."""
+    loop = asyncio.get_running_loop()
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.bind(("127.0.0.1", 0))
+    robot.setblocking(False)
+    link = RobotLink(LinkConfig(robot=robot.getsockname(), local=("127.0.0.1", 0)))
+    await link.start()
+
+    async def recv() -> Packet:
+        data, _ = await asyncio.wait_for(loop.sock_recvfrom(robot, 512), 2.0)
+        return decode(data)
+
+    def telemetry(seq: int, session: int = 77, applied: int = NO_SEQ) -> bytes:
+        return encode(
+            make_telemetry(
+                seq, sample_index=seq, sample_period_us=3000, sample_time_us=3000 * seq,
+                state=[float(seq)] * 7, u_applied=[1.0, 2.0], battery_v=24.0,
+                applied_command_seq=applied, session=session,
+            )
+        )  # fmt: skip
+
+    try:
+        hello = await recv()
+        assert isinstance(hello.payload, HelloPayload)
+        ack = make_hello_ack(
+            0, nonce=hello.payload.nonce, firmware_version=(0, 1, 0),
+            capabilities=Capabilities(0), sample_period_us=3000, watchdog_timeout_us=100_000,
+            u_max=24.0, last_command_seq=1000, session=77,
+        )  # fmt: skip
+        to_link = link.local_address
+        for data in (encode(ack), telemetry(1, applied=998), telemetry(3), telemetry(2),
+                     telemetry(3), _with_nan_x(telemetry(4))):  # fmt: skip
+            robot.sendto(data, to_link)
+        await asyncio.sleep(0.1)
+        m = link.read()
+        assert m is not None
+        assert (m.seq, m.applied_command_seq, m.t) == (3, -1, pytest.approx(0.009))
+        assert m.x.tolist() == [3.0] * 7 and m.u_applied.tolist() == [1.0, 2.0]
+        assert link.read() is None  # read once; the late 2 and the duplicate 3 never show
+        snap = link.monitor.snapshot(time.monotonic())
+        assert (snap.telemetry_reordered, snap.telemetry_duplicates, snap.down_lost) == (1, 1, 0)
+        assert snap.drops["non_finite"] == 1
+
+        link.write(Command(np.array([3.0, -3.0])))
+        cmd = await recv()
+        while not isinstance(cmd.payload, CommandPayload):  # skip a repeated HELLO
+            cmd = await recv()
+        assert cmd.header.seq > 1000  # continues after the robot's last_command_seq
+        assert (cmd.header.session, cmd.header.echo_seq) == (77, 3)
+        assert 0 < cmd.header.echo_hold_us < 200_000
+        assert cmd.payload.flags & CommandFlags.ENABLE
+        assert (cmd.payload.u1, cmd.payload.u2) == (3.0, -3.0)
+
+        # The robot restarted: new session, seqs from 0. Tracking starts again.
+        for seq in range(5):
+            robot.sendto(telemetry(seq, session=78), to_link)
+        await asyncio.sleep(0.1)
+        m = link.read()
+        assert m is not None and m.seq == 4
+        assert link.session == 78
+        assert link.monitor.snapshot(time.monotonic()).sequence_resets == 1
+    finally:
+        await link.close()
+        robot.close()

@@ -350,3 +350,36 @@ def test_config_rejects_out_of_range_settings() -> None:
         FirmwareConfig(watchdog_s=-1.0)
     with pytest.raises(ValueError, match="pwm_bits"):
         FirmwareConfig(pwm_bits=0)
+
+
+def test_only_the_peer_is_heard_but_anyone_may_say_hello() -> None:
+    fw = _fw()
+    rx = fw.receive(_cmd(1), 0, from_peer=False)
+    assert rx.reason is DropReason.WRONG_SOURCE
+    assert fw.receive(b"\x00", 0, from_peer=False).reason is DropReason.WRONG_SOURCE
+    hello = fw.receive(encode(make_hello(0, nonce=1, timestamp_us=0)), 0, from_peer=False)
+    assert hello.accepted and hello.reply is not None
+    assert fw.status().rejected["wrong_source"] == 2
+    assert fw.status().commands_received == 0
+
+
+def test_hello_seq_does_not_count_as_a_missed_command() -> None:
+    fw = _fw()
+    fw.receive(encode(make_hello(0, nonce=1, timestamp_us=0)), 0)
+    for seq in range(1, 10):
+        fw.receive(_cmd(seq), 0)
+    fw.receive(encode(make_hello(10, nonce=2, timestamp_us=0)), 0)
+    fw.receive(_cmd(11), 0)
+    s = fw.status()
+    assert (s.commands_received, s.commands_missed) == (10, 0)
+
+
+def test_replayed_estop_still_stops_a_signed_robot() -> None:
+    key = b"k" * 16
+    fw = Firmware(FirmwareConfig(sensors=SensorModel()), key=key, rng=0)
+    stop = _cmd(1, 0.0, 0.0, CommandFlags.ESTOP, key=key)
+    assert fw.receive(stop, 0).accepted
+    fw.receive(_cmd(2, 0.0, 0.0, CommandFlags.CLEAR_ESTOP, key=key), 10)
+    assert not fw.status().estop_latched
+    assert fw.receive(stop, 20).reason is DropReason.REPLAYED
+    assert fw.status().estop_latched

@@ -89,7 +89,7 @@ class LinkConfig:
     key: bytes | None = None
     sample_period_s: float | None = None
     watchdog_s: float | None = None
-    hello_interval_s: float = 0.5
+    hello_interval_s: float = 0.2
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
 
     def __post_init__(self) -> None:
@@ -175,6 +175,7 @@ class RobotLink:
             lambda: _Protocol(self), local_addr=self.config.local, family=socket.AF_INET
         )
         self._transport = transport
+        self.send_hello()  # before any command, so the robot knows its peer first
         self._hello_task = asyncio.create_task(self._hello_loop(), name="hd2ctl-link-hello")
 
     async def close(self) -> None:
@@ -211,9 +212,9 @@ class RobotLink:
 
     async def _hello_loop(self) -> None:
         while True:
+            await asyncio.sleep(self.config.hello_interval_s)
             if self._hello_wanted:
                 self.send_hello()
-            await asyncio.sleep(self.config.hello_interval_s)
 
     def send_hello(self) -> None:
         """Send one HELLO with a fresh nonce (proposing the configured period and watchdog)."""
@@ -228,6 +229,7 @@ class RobotLink:
             sample_period_us=round(cfg.sample_period_s * 1e6) if cfg.sample_period_s else 0,
             watchdog_timeout_us=round(cfg.watchdog_s * 1e6) if cfg.watchdog_s else 0,
             timestamp_us=_now_us(),
+            session=self._session or 0,
         )
         self._send(encode(packet, key=cfg.key))
 
@@ -270,12 +272,26 @@ class RobotLink:
                 return
             self._hello_ack = payload
             self._hello_wanted = False
+            self._check_accepted(payload)
             last = payload.last_command_seq
             if last != NO_SEQ and 0 <= (last - self._seq) & _U32 < _HALF:
                 self._seq = next_seq(last)  # continue after the robot's newest command
             mon.on_robot_packet(now, seq=header.seq)
         else:  # HELLO or COMMAND: the robot never sends these
             mon.on_drop(DropReason.BAD_TYPE, now)
+
+    def _check_accepted(self, ack: HelloAckPayload) -> None:
+        """Log when the robot clamped what this link proposed."""
+        cfg = self.config
+        for name, proposed, accepted in (
+            ("sample period", cfg.sample_period_s, ack.sample_period_us),
+            ("watchdog", cfg.watchdog_s, ack.watchdog_timeout_us),
+        ):
+            if proposed is not None and round(proposed * 1e6) != accepted:
+                log.warning(
+                    "link: robot set its %s to %.6f s instead of the proposed %.6f s",
+                    name, accepted * 1e-6, proposed,
+                )  # fmt: skip
 
     def _adopt_session(self, session: int) -> None:
         if session != self._session:

@@ -41,7 +41,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from hd2ctl.link.protocol import MAX_PACKET_SIZE, DropReason
+from hd2ctl.link.protocol import MAX_PACKET_SIZE, DropReason, PacketType
 from hd2ctl.robot.firmware import Firmware, FirmwareConfig
 from hd2ctl.robot.impairments import ImpairedChannel, ImpairmentConfig
 from hd2ctl.robot.plant import PlantParams
@@ -270,9 +270,9 @@ class RobotEmulator:
         fw = self.firmware
         now_us = int(now * 1e6)
         for data, addr in self.uplink.due(now):
-            rx = fw.receive(data, now_us)
-            if rx.accepted:
-                self._peer = addr
+            rx = fw.receive(data, now_us, from_peer=addr == self._peer)
+            if rx.accepted and rx.kind is PacketType.HELLO:
+                self._peer = addr  # the HELLO's sender gets the telemetry from now on
             if rx.reply is not None:
                 self.downlink.submit((rx.reply, addr), now)
         period_us = fw.period_us

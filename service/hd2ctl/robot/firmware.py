@@ -17,8 +17,10 @@ Behaviour, as on the robot:
   duty cycle of it: ``u = sign(u_cmd) round(|u_cmd| / V_bat (2^n - 1)) V_bat / (2^n - 1)``.
 * Commands: decoded with the shared key (when configured); a COMMAND whose seq is newer than
   any seen is *fresh* and becomes the newest command; an older unseen one (reordered) fills
-  its gap in the missed count but is never applied; a repeat is ignored (with a key the replay
-  window drops it as REPLAYED). ``commands_missed`` counts the seq gaps not (yet) filled.
+  its gap in the missed count but is never applied; a repeat is dropped as REPLAYED (with a
+  key, the 64-entry replay window of docs/protocol.md decides first). ``commands_missed``
+  counts the seq gaps not (yet) filled. Only the peer (the sender of the last accepted HELLO)
+  is heard: from any other address everything but a HELLO is WRONG_SOURCE.
 * Watchdog: checked at each sample boundary. When no fresh valid command arrived within the
   watchdog time, the next interval gets 0 V and WATCHDOG_TRIPPED, until a fresh command
   arrives. At boot the watchdog is tripped (no command yet).
@@ -329,9 +331,17 @@ class Firmware:
         """Count a datagram dropped before it reached the firmware (e.g. oversized)."""
         self._rejected[str(reason)] += 1
 
-    def receive(self, data: bytes, now_us: int) -> Reception:
+    def receive(self, data: bytes, now_us: int, *, from_peer: bool = True) -> Reception:
         """Handle one datagram that arrived at robot time ``now_us``. Never raises for bad
-        input: a bad datagram is counted per DropReason and dropped."""
+        input: a bad datagram is counted per DropReason and dropped.
+
+        ``from_peer``: it came from the peer's address (the sender of the last accepted HELLO).
+        From any other address only a HELLO is read; everything else is WRONG_SOURCE, checked
+        on the type byte before decoding (docs/protocol.md, "The HELLO exchange").
+        """
+        if not from_peer and (len(data) < 4 or data[3] != PacketType.HELLO):
+            self._rejected[str(DropReason.WRONG_SOURCE)] += 1
+            return Reception(False, DropReason.WRONG_SOURCE)
         try:
             packet = decode(data, key=self._key)
         except DecodeError as exc:
@@ -339,6 +349,9 @@ class Firmware:
             return Reception(False, exc.reason)
         payload = packet.payload
         if isinstance(payload, CommandPayload):
+            if not from_peer:  # pragma: no cover - the type byte said HELLO
+                self._rejected[str(DropReason.WRONG_SOURCE)] += 1
+                return Reception(False, DropReason.WRONG_SOURCE)
             return self._on_command(packet, payload, now_us)
         if isinstance(payload, HelloPayload):
             return self._on_hello(packet, payload, now_us)
@@ -348,23 +361,20 @@ class Firmware:
 
     def _on_command(self, packet: Packet, cmd: CommandPayload, now_us: int) -> Reception:
         seq = packet.header.seq
-        if self._replay is not None and not self._replay.accept(seq):
-            self._rejected[str(DropReason.REPLAYED)] += 1
-            return Reception(False, DropReason.REPLAYED, PacketType.COMMAND)
         if not (math.isfinite(cmd.u1) and math.isfinite(cmd.u2)):  # the codec already refuses
             self._rejected[str(DropReason.NON_FINITE)] += 1
             return Reception(False, DropReason.NON_FINITE, PacketType.COMMAND)
+        if cmd.flags & CommandFlags.ESTOP:  # a valid stop is obeyed even if old or repeated
+            self._stop_now(now_us)
+        signed_ok = self._replay is None or self._replay.accept(seq)
         before = self._seqs.newest
-        if not self._seqs.accept(seq):
+        if not (signed_ok and self._seqs.accept(seq)):
             self._repeated += 1  # a repeat, or too old to tell
-            if cmd.flags & CommandFlags.ESTOP:
-                self._stop_now(now_us)
-            return Reception(False, None, PacketType.COMMAND)
+            self._rejected[str(DropReason.REPLAYED)] += 1
+            return Reception(False, DropReason.REPLAYED, PacketType.COMMAND)
         self._received += 1
         self._echo = (seq, packet.header.timestamp_us, now_us)
         fresh = self._seqs.newest != before
-        if cmd.flags & CommandFlags.ESTOP:
-            self._stop_now(now_us)
         if fresh:
             if before is not None:
                 self._missed += ((seq - before) & _U32) - 1
@@ -398,7 +408,14 @@ class Firmware:
         if hello.watchdog_timeout_us:
             lo, hi = WATCHDOG_RANGE_US
             self._watchdog_us = min(hi, max(lo, hello.watchdog_timeout_us))
-        self._echo = (packet.header.seq, packet.header.timestamp_us, now_us)
+        seq = packet.header.seq
+        self._echo = (seq, packet.header.timestamp_us, now_us)
+        # The laptop's HELLO takes a seq from the same counter as its commands: mark it seen so
+        # that it does not count as a missed command (a far jump is a restarted laptop: ignored).
+        before = self._seqs.newest
+        near = before is None or 0 < (seq - before) & _U32 < _SEQ_WINDOW
+        if near and self._seqs.accept(seq) and before is not None:
+            self._missed += ((seq - before) & _U32) - 1
         caps = (
             Capabilities.ENCODERS
             | Capabilities.CURRENT_SENSORS
@@ -407,7 +424,7 @@ class Firmware:
         )
         if self._key is not None:
             caps |= Capabilities.SIGNING
-        last = self._seqs.newest
+        last = self._newest.seq if self._newest is not None else None
         echo_seq, echo_ts, hold = self._echo_fields(now_us)
         ack = make_hello_ack(
             self._take_seq(),
