@@ -7,6 +7,7 @@ reads the ports it bound from its "ready" line; a laptop-side driver sends one c
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import math
@@ -43,6 +44,8 @@ from hd2ctl.link.protocol import (
     make_telemetry,
 )
 from hd2ctl.link.udp import LinkConfig, RobotLink
+from hd2ctl.robot.emulator import EmulatorConfig, RobotEmulator
+from hd2ctl.robot.emulator_cli import add_emulate_parser, config_from_args, run_emulate
 from hd2ctl.types import Command
 
 pytestmark = pytest.mark.integration
@@ -373,3 +376,69 @@ async def test_link_keeps_the_newest_telemetry_echoes_it_and_follows_the_hello_a
     finally:
         await link.close()
         robot.close()
+
+
+async def test_embedded_emulator_thread_serves_a_link_and_its_control_channel() -> None:
+    """RobotEmulator as a class in a background thread, as the service embeds it."""
+    cfg = EmulatorConfig(port=0, control_port=0)
+    emu = RobotEmulator(cfg)
+    emu.start()
+    try:
+        link = RobotLink(LinkConfig(robot=emu.address, local=("127.0.0.1", 0)))
+        await link.start()
+        try:
+            seen = await drive(link, 0.5)
+        finally:
+            await link.close()
+        assert seen.fresh > 50
+        assert not emu.status()["motors_stopped"]
+        with pytest.raises(ValueError, match="unknown cmd"):
+            emu.control({"cmd": "fly"})
+        ctl = emu.control_address
+        assert ctl is not None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.settimeout(1.0)
+            for bad in (b"{not json", b"[1, 2]", b'{"cmd": "impair", "set": {"loss": 2}}'):
+                s.sendto(bad, ctl)
+                reply = json.loads(s.recvfrom(65536)[0])
+                assert reply["ok"] is False and reply["error"]
+            s.sendto(b'{"cmd": "impair", "direction": "down", "set": {"loss": 0.5}, "id": 7}', ctl)
+            reply = json.loads(s.recvfrom(65536)[0])
+        assert reply["ok"] and reply["id"] == 7
+        assert reply["impairments"]["down"]["loss"] == 0.5
+        assert reply["impairments"]["up"]["loss"] == 0.0
+        assert emu.status()["loop_errors"] == 0
+    finally:
+        t = time.monotonic()
+        emu.stop()
+        assert time.monotonic() - t < 1.0  # stop() is prompt
+
+
+def test_emulate_flags_build_the_emulator_config(tmp_path: Path) -> None:
+    plant = tmp_path / "heavy.toml"
+    plant.write_text("[plant]\nm = 40.0\n", encoding="utf-8")
+    keyfile = tmp_path / "key"
+    keyfile.write_text("00ff" * 8 + "\n", encoding="utf-8")
+    parser = argparse.ArgumentParser()
+    add_emulate_parser(parser.add_subparsers())
+    args = parser.parse_args(
+        ["emulate", "--port", "0", "--period", "1ms", "--watchdog", "0.2", "--plant",
+         str(plant), "--key", str(keyfile), "--down-burst", "0.01,0.25", "--up-delay-ms", "20",
+         "--up-jitter-ms", "2", "--down-dup", "0.01", "--blackout", "5:0.5",
+         "--blackout", "10:1"]
+    )  # fmt: skip
+    cfg = config_from_args(args)
+    assert cfg.firmware.period_s == pytest.approx(0.001)
+    assert cfg.firmware.watchdog_s == pytest.approx(0.2)
+    assert cfg.params.m == 40.0
+    assert cfg.key == bytes.fromhex("00ff" * 8)
+    assert (cfg.downlink.burst_p, cfg.downlink.burst_r) == (0.01, 0.25)
+    assert cfg.uplink.delay_s == pytest.approx(0.020)
+    assert cfg.uplink.jitter_s == pytest.approx(0.002)
+    assert cfg.downlink.duplicate == 0.01
+    assert cfg.uplink.blackouts == cfg.downlink.blackouts == ((5.0, 0.5), (10.0, 1.0))
+    assert args.func is run_emulate
+    for bad in (["--down-loss", "1.5"], ["--blackout", "5"], ["--key", "xyz"],
+                ["--period", "fast"]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            parser.parse_args(["emulate", *bad])

@@ -31,6 +31,7 @@ JSON object in one datagram and gets one JSON object back, see docs/link.md §5 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import select
 import socket
@@ -45,6 +46,8 @@ from hd2ctl.link.protocol import MAX_PACKET_SIZE, DropReason, PacketType
 from hd2ctl.robot.firmware import Firmware, FirmwareConfig
 from hd2ctl.robot.impairments import ImpairedChannel, ImpairmentConfig
 from hd2ctl.robot.plant import PlantParams
+
+log = logging.getLogger(__name__)
 
 DEFAULT_PORT: Final = 47000
 _DRAIN_MAX: Final = 256  # datagrams read per socket per loop pass
@@ -136,6 +139,7 @@ class RobotEmulator:
         self._send_errors = 0
         self._oversized = 0
         self._control_errors = 0
+        self._loop_errors = 0
         self._cpu0 = (0.0, 0.0, 0.0)  # (wall, process, thread) CPU clocks at loop start
         self._loop_wall = 0.0  # wall time and loop-thread CPU time since then, s
         self._loop_cpu = 0.0
@@ -243,11 +247,16 @@ class RobotEmulator:
                     pass
                 ready, _, _ = select.select(readers, [], [], 0.0)
             with self._lock:
-                if sock in ready:
-                    self._drain_robot_socket(sock)
-                if self._ctl is not None and self._ctl in ready:
-                    self._drain_control_socket(self._ctl)
-                self._step(clock() - t0)
+                try:
+                    if sock in ready:
+                        self._drain_robot_socket(sock)
+                    if self._ctl is not None and self._ctl in ready:
+                        self._drain_control_socket(self._ctl)
+                    self._step(clock() - t0)
+                except Exception:  # a bug: keep the robot alive, say so (first ones only)
+                    self._loop_errors += 1
+                    if self._loop_errors <= 10:
+                        log.exception("emulator: error in the real-time loop")
 
     def _drain_robot_socket(self, sock: socket.socket) -> None:
         now = time.perf_counter() - self._t0
@@ -470,5 +479,6 @@ class RobotEmulator:
                 },
                 "send_errors": self._send_errors,
                 "control_errors": self._control_errors,
+                "loop_errors": self._loop_errors,
                 "timing": self.timing(),
             }
