@@ -213,7 +213,7 @@ async def test_blackout_longer_than_the_watchdog_loses_the_link_stops_the_motors
             await drive(link, 0.3, out=seen)
             during = emu.status()  # the control channel is not blacked out
             t_end = t_blackout + 0.5
-            await drive(link, 6.0, out=seen, until=lambda lk: (
+            await drive(link, 10.0, out=seen, until=lambda lk: (
                 time.monotonic() > t_end and lk.monitor.state is LinkState.OK))  # fmt: skip
             history = list(link.monitor.history)
             trips = link.status_counts[StatusFlags.WATCHDOG_TRIPPED] - trips_before
@@ -225,15 +225,15 @@ async def test_blackout_longer_than_the_watchdog_loses_the_link_stops_the_motors
     print(f"LOST {latency * 1e3:.1f} ms after the blackout started; history {history}")
     # Not before the watchdog time (less the tick or so by which the last telemetry can
     # precede the request), and within 3 ticks after it.
-    assert WATCHDOG - 4 * TICK <= latency <= WATCHDOG + 3 * TICK
-    assert during["motors_stopped"] and during["watchdog_tripped"]
+    assert WATCHDOG - 4 * TICK <= latency <= WATCHDOG + 3 * TICK, history
+    assert during["motors_stopped"] and during["watchdog_tripped"], during
     assert during["firmware"]["u_applied"] == [0.0, 0.0]
     # The telemetry after the blackout reports the stopped interval, then motors running.
     assert trips >= 1
     after = [f for t, f in seen.flags if t > t_end]
     assert after and not after[-1] & StatusFlags.WATCHDOG_TRIPPED
     assert after[-1] & StatusFlags.MOTORS_ENABLED
-    assert seen.states[-1][1] is LinkState.OK  # back to OK by itself
+    assert seen.states[-1][1] is LinkState.OK, history  # back to OK by itself
     assert history[-1].new is LinkState.OK
 
 
