@@ -17,16 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hd2ctl.control.gains import (
-    InverseOptimalGains,
-    KinematicGains,
-    SuperTwistingGains,
-)
-from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.reference import ReferenceRobot, VelocityProfile
-from hd2ctl.control.super_twisting import SuperTwistingController
-from hd2ctl.identification.ekf import EkfParams
-from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
 from hd2ctl.robot.plant import (
     DisturbanceTorque,
     ParameterChange,
@@ -34,22 +25,17 @@ from hd2ctl.robot.plant import (
     SensorModel,
     TrackedRobotPlant,
 )
-from hd2ctl.runtime.engine import ControlEngine, PresentModel
-from hd2ctl.types import N_STATES, Controller, FloatArray, Geometry, Measurement
+from hd2ctl.runtime.factory import ControllerSettings, build_controllers, build_engine
+from hd2ctl.types import N_STATES, FloatArray, Measurement
 
-
-@dataclass(frozen=True, slots=True)
-class ControllerSettings:
-    """Everything the laptop side is configured with (no plant parameter in here)."""
-
-    kinematic: KinematicGains = field(default_factory=KinematicGains)
-    inverse_optimal: InverseOptimalGains = field(default_factory=InverseOptimalGains)
-    super_twisting: SuperTwistingGains = field(default_factory=SuperTwistingGains)
-    ekf: EkfParams = field(default_factory=EkfParams)
-    u_limit: float = 24.0
-    identifier_delay: int = 0
-    aligned: bool = True  # train on the pairs the telemetry reports (engine docstring)
-    compensate: bool = False  # act on the state predicted across the delay (issue 8)
+__all__ = [
+    "ControllerSettings",
+    "Scenario",
+    "Trace",
+    "build_controllers",
+    "build_engine",
+    "simulate",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,10 +50,12 @@ class Scenario:
     plant: PlantParams = field(default_factory=PlantParams)
     settings: ControllerSettings = field(default_factory=ControllerSettings)
     sensor: SensorModel | None = None
-    delay_up: int = 0  # ticks from the robot's sample to the laptop
-    delay_down: int = 0  # ticks from the laptop's command to the robot
-    loss_up: float = 0.0  # probability that a sample is lost
-    loss_down: float = 0.0  # probability that a command is lost
+    # directions as in docs/link.md: uplink = commands (laptop -> robot), downlink =
+    # telemetry (robot -> laptop)
+    delay_up: int = 0  # ticks from the laptop's command to the robot
+    delay_down: int = 0  # ticks from the robot's sample to the laptop
+    loss_up: float = 0.0  # probability that a command is lost
+    loss_down: float = 0.0  # probability that a sample is lost
     parameter_change: ParameterChange | None = None
     disturbance: DisturbanceTorque | None = None
     x0: tuple[float, ...] = (0.0,) * N_STATES
@@ -94,35 +82,12 @@ class Trace:
     chi2_ref: FloatArray  # desired sprocket speeds
 
 
-def build_controllers(
-    geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
-) -> dict[str, Controller]:
-    """The two controllers with the settings; only geometry and T describe the robot."""
-    return {
-        "inverse_optimal": InverseOptimalController(
-            geometry,
-            T,
-            model,
-            kinematic=settings.kinematic,
-            gains=settings.inverse_optimal,
-            u_limit=settings.u_limit,
-        ),
-        "super_twisting": SuperTwistingController(
-            geometry,
-            T,
-            kinematic=settings.kinematic,
-            gains=settings.super_twisting,
-            u_limit=settings.u_limit,
-        ),
-    }
-
-
 def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Trace:
     """Run the scenario; ``progress(ticks)`` is called every 500 ticks.
 
     Robot and laptop tick together every T. At tick k the robot samples x(k) and sends it
-    (it arrives ``delay_up`` ticks later unless lost); the laptop runs one engine tick on the
-    samples that arrived and sends command k (it arrives ``delay_down`` ticks later unless
+    (it arrives ``delay_down`` ticks later unless lost); the laptop runs one engine tick on
+    the samples that arrived and sends command k (it arrives ``delay_up`` ticks later unless
     lost); the robot applies the newest command it holds over [k, k+1], or zero volts once
     no command has arrived for its watchdog time (100 ms).
     """
@@ -152,31 +117,31 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         "horizon": np.zeros(n),
         "chi2_ref": np.zeros((n, 2)),
     }
-    uplink: deque[tuple[int, Measurement]] = deque()
-    downlink: deque[tuple[int, int, FloatArray]] = deque()
+    downlink: deque[tuple[int, Measurement]] = deque()  # telemetry in flight
+    uplink: deque[tuple[int, int, FloatArray]] = deque()  # commands in flight
     held_seq, held_u, last_rx = -1, np.zeros(2), 0
     applied_seq, u_applied = -1, np.zeros(2)  # what the robot applied over [k-1, k]
     for k in range(n):
         # robot: sample and send
         x_true = plant.x
         y = sc.sensor.measure(x_true, rng) if sc.sensor is not None else x_true
-        if not (sc.loss_up > 0 and rng.random() < sc.loss_up):
+        if not (sc.loss_down > 0 and rng.random() < sc.loss_down):
             meas = Measurement(
                 t=k * sc.T, x=y, u_applied=u_applied, seq=k, applied_command_seq=applied_seq
             )
-            uplink.append((k + sc.delay_up, meas))
+            downlink.append((k + sc.delay_down, meas))
         # laptop: one tick on what arrived
         samples = []
-        while uplink and uplink[0][0] <= k:
-            samples.append(uplink.popleft()[1])
+        while downlink and downlink[0][0] <= k:
+            samples.append(downlink.popleft()[1])
         ref_robot.set_velocity(*sc.profile(k * sc.T))
         reference = ref_robot.reference()
         out = engine.tick(samples, reference)
-        if not (sc.loss_down > 0 and rng.random() < sc.loss_down):
-            downlink.append((k + sc.delay_down, out.seq, np.array(out.command.u)))
+        if not (sc.loss_up > 0 and rng.random() < sc.loss_up):
+            uplink.append((k + sc.delay_up, out.seq, np.array(out.command.u)))
         # robot: take in commands, watchdog, apply over [k, k+1]
-        while downlink and downlink[0][0] <= k:
-            _, seq, u = downlink.popleft()
+        while uplink and uplink[0][0] <= k:
+            _, seq, u = uplink.popleft()
             last_rx = k
             if seq > held_seq:
                 held_seq, held_u = seq, u
@@ -211,21 +176,3 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     if progress is not None:
         progress(n % 500)
     return Trace(t=np.arange(n, dtype=np.float64) * sc.T, **tr)
-
-
-def build_engine(
-    geometry: Geometry, T: float, settings: ControllerSettings, controller: str, *, seed: int
-) -> ControlEngine:
-    """The laptop side, from the geometry, the sample time and the settings only."""
-    identifier = RhonnIdentifier(
-        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
-    )
-    model = PresentModel(identifier)
-    return ControlEngine(
-        identifier,
-        build_controllers(geometry, T, settings, model),
-        controller,
-        model,
-        aligned=settings.aligned,
-        compensate=settings.compensate,
-    )

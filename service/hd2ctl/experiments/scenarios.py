@@ -55,7 +55,7 @@ def paper_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
         sensor=SensorModel.hd2_like(),
         delay_up=1,
         delay_down=1,
-        loss_up=0.05,
+        loss_down=0.05,
         parameter_change=ParameterChange(10.0, replace(plant, m=plant.m * 1.4, d=plant.d * 1.5)),
         seed=seed,
     )

@@ -130,19 +130,27 @@ class DecoupledEkf:
         self._mask = mask.copy()
         self._rng = rng
         self._w_init_scale = w_init_scale
-        self.params = tuple(per)
-        self.Q = np.array([p.q for p in per])[:, None] * mask
-        self.R = np.array([p.r for p in per])
-        self.eta = np.array([p.eta for p in per])
-        self._p0 = np.array([p.p0 for p in per])
-        self._p_max = np.array([p.p_max for p in per])
-        self._w_max = np.array([p.w_max for p in per])
+        self.set_params(per)
         self.W = np.zeros((n, L))
         self.P = np.zeros((n, L, L))
         self._bad = np.zeros(n, dtype=np.bool_)
         self.resets = np.zeros(n, dtype=np.int64)  # guard resets per neuron
         for i in range(n):
             self._init_neuron(i)
+
+    def set_params(self, params: EkfParams | list[EkfParams]) -> None:
+        """New Q, R, eta, bounds (and P0 for later resets); weights and P are kept."""
+        n = self._mask.shape[0]
+        per = params if isinstance(params, list) else [params] * n
+        if len(per) != n:
+            raise ValueError(f"need {n} EkfParams, got {len(per)}")
+        self.params = tuple(per)
+        self.Q = np.array([p.q for p in per])[:, None] * self._mask
+        self.R = np.array([p.r for p in per])
+        self.eta = np.array([p.eta for p in per])
+        self._p0 = np.array([p.p0 for p in per])
+        self._p_max = np.array([p.p_max for p in per])
+        self._w_max = np.array([p.w_max for p in per])
 
     @property
     def n_neurons(self) -> int:

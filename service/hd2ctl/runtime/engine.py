@@ -23,6 +23,7 @@ A non-finite command or prediction is a numeric fault: zero volts, and the calle
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -131,6 +132,7 @@ class ControlEngine:
         self._last_applied = -1  # the command the robot applied up to that sample
         self._xhat_next: FloatArray | None = None  # paper scheme: prediction of next sample
         self._x_newest = np.zeros(N_STATES)  # aligned scheme: state at the newest sample
+        self.timing = (0.0, 0.0)  # last tick: identify and control durations, s
 
     @property
     def active(self) -> str:
@@ -209,6 +211,7 @@ class ControlEngine:
 
         With ``armed`` False the identifier still runs but the command is zero.
         """
+        t_start = time.perf_counter()
         horizon = 0
         if self.aligned:
             taken = self._take_aligned(samples)
@@ -221,6 +224,7 @@ class ControlEngine:
             taken = self._take_paper(samples)
             x_used = taken.x_used
         self.model.set_state(x_used if self.aligned else None)
+        t_identified = time.perf_counter()
 
         fault: str | None = None
         command = Command.zero()
@@ -240,6 +244,8 @@ class ControlEngine:
             fault = fault or "identifier: non-finite prediction"
             command = Command.zero()
             self.reset_identifier()
+        t_done = time.perf_counter()
+        self.timing = (t_identified - t_start, t_done - t_identified)
         self._seq += 1
         self._sent.append((self._seq, np.array(command.u)))
         self._u_last = np.array(command.u)

@@ -1,0 +1,72 @@
+"""Building the laptop side (identifier, controllers, engine) from its settings.
+
+The settings hold gains and options only; the robot enters as its geometry (r, R) and the
+sample time T, nothing else. The service and the offline experiments both build through here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
+from hd2ctl.control.super_twisting import SuperTwistingController
+from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
+from hd2ctl.runtime.engine import ControlEngine, PresentModel
+from hd2ctl.types import Controller, Geometry
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSettings:
+    """Everything the laptop side is configured with (no plant parameter in here)."""
+
+    kinematic: KinematicGains = field(default_factory=KinematicGains)
+    inverse_optimal: InverseOptimalGains = field(default_factory=InverseOptimalGains)
+    super_twisting: SuperTwistingGains = field(default_factory=SuperTwistingGains)
+    ekf: EkfParams = field(default_factory=EkfParams)
+    u_limit: float = 24.0
+    identifier_delay: int = 0
+    aligned: bool = True  # train on the pairs the telemetry reports (engine docstring)
+    compensate: bool = False  # act on the state predicted across the delay (issue 8)
+
+
+def build_controllers(
+    geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
+) -> dict[str, Controller]:
+    """The two controllers with the settings; only geometry and T describe the robot."""
+    return {
+        "inverse_optimal": InverseOptimalController(
+            geometry,
+            T,
+            model,
+            kinematic=settings.kinematic,
+            gains=settings.inverse_optimal,
+            u_limit=settings.u_limit,
+        ),
+        "super_twisting": SuperTwistingController(
+            geometry,
+            T,
+            kinematic=settings.kinematic,
+            gains=settings.super_twisting,
+            u_limit=settings.u_limit,
+        ),
+    }
+
+
+def build_engine(
+    geometry: Geometry, T: float, settings: ControllerSettings, controller: str, *, seed: int
+) -> ControlEngine:
+    """The laptop side, from the geometry, the sample time and the settings only."""
+    identifier = RhonnIdentifier(
+        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
+    )
+    model = PresentModel(identifier)
+    return ControlEngine(
+        identifier,
+        build_controllers(geometry, T, settings, model),
+        controller,
+        model,
+        aligned=settings.aligned,
+        compensate=settings.compensate,
+    )

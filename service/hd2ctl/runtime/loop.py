@@ -1,0 +1,197 @@
+"""Fixed-period scheduling with absolute deadlines (docs/architecture.md, "The loop").
+
+Deadlines are t0 + n T on the monotonic clock, so the period never drifts. Waiting is done
+in three stages, because asyncio's timer alone rounds to about a millisecond:
+
+  1. ``await asyncio.sleep`` until ``coarse_margin`` before the deadline (lets the link's
+     datagrams and other callbacks of this thread's loop run);
+  2. a blocking ``time.sleep`` until ``spin_margin`` before it (Linux hrtimers: tens of us);
+  3. a spin on ``time.perf_counter`` for the rest.
+
+A tick that starts more than a period late has missed its deadline: the missed periods are
+skipped (counted, never run late one after another), as ros2_control does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+STAGES = ("read", "identify", "control", "write", "publish")
+
+# Lateness histogram bucket edges, s: 0, 10 us, 20 us, 50 us, ... 50 ms, then +inf.
+HISTOGRAM_EDGES = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2)
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    """A snapshot of the loop's timing (seconds).
+
+    lateness: start of the tick minus its deadline, over the sliding window; histogram:
+    cumulative counts since start per edge in HISTOGRAM_EDGES (Prometheus style, le=edge);
+    stages: median and p99 of each stage's duration over the window.
+    """
+
+    period_s: float
+    ticks: int
+    late_ticks: int
+    missed_deadlines: int
+    missed_fraction: float
+    lateness_median: float
+    lateness_p99: float
+    lateness_max: float
+    histogram: tuple[tuple[float, int], ...]
+    stages: dict[str, dict[str, float]]
+    tick_duration_p99: float
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "period_s": self.period_s,
+            "ticks": self.ticks,
+            "late_ticks": self.late_ticks,
+            "missed_deadlines": self.missed_deadlines,
+            "missed_fraction": self.missed_fraction,
+            "lateness_s": {
+                "median": self.lateness_median,
+                "p99": self.lateness_p99,
+                "max": self.lateness_max,
+            },
+            "lateness_histogram": [{"le": le, "count": c} for le, c in self.histogram],
+            "stages_s": self.stages,
+            "tick_duration_p99_s": self.tick_duration_p99,
+        }
+
+
+class FixedPeriodLoop:
+    """Deadline bookkeeping and precise waiting for one periodic task.
+
+    Usage, in the thread that owns the loop::
+
+        loop = FixedPeriodLoop(0.003)
+        while running:
+            await loop.wait()          # returns at the next deadline (or skips missed ones)
+            ... one tick, timing stages with loop.stage("read") etc. ...
+            loop.end_tick()
+    """
+
+    def __init__(
+        self,
+        period: float,
+        *,
+        window: int = 20_000,
+        coarse_margin: float = 2e-3,
+        spin_margin: float = 2e-4,
+        late_threshold: float | None = None,
+    ) -> None:
+        if not (math.isfinite(period) and 2e-4 <= period <= 1.0):
+            raise ValueError(f"period must be in [0.2 ms, 1 s], got {period}")
+        self.period = period
+        self._coarse = coarse_margin
+        self._spin = spin_margin
+        # a tick is "late" when it starts more than this after its deadline (default T / 10)
+        self._late = period / 10 if late_threshold is None else late_threshold
+        self._t0 = 0.0
+        self._n = 0
+        self.ticks = 0
+        self.late_ticks = 0
+        self.missed = 0
+        self._lateness: deque[float] = deque(maxlen=window)
+        self._durations: deque[float] = deque(maxlen=window)
+        self._stages: dict[str, deque[float]] = {s: deque(maxlen=window) for s in STAGES}
+        self._hist = np.zeros(len(HISTOGRAM_EDGES) + 1, dtype=np.int64)
+        self._edges = np.array(HISTOGRAM_EDGES)
+        self._tick_start = 0.0
+        self._stage_t = 0.0
+        self._current: dict[str, float] = {}
+        self._recent_missed: deque[float] = deque(maxlen=1000)  # times of missed deadlines
+
+    def start(self, now: float | None = None) -> None:
+        self._t0 = time.perf_counter() if now is None else now
+        self._n = 0
+
+    @property
+    def deadline(self) -> float:
+        return self._t0 + self._n * self.period
+
+    async def wait(self) -> float:
+        """Wait for the next deadline; returns the lateness of this tick, s."""
+        if self._t0 == 0.0:
+            self.start()
+        self._n += 1
+        deadline = self.deadline
+        now = time.perf_counter()
+        if deadline - now > self._coarse:
+            await asyncio.sleep(deadline - now - self._coarse)
+        else:
+            await asyncio.sleep(0)  # always let this thread's I/O callbacks run
+        await asyncio.sleep(0)
+        now = time.perf_counter()
+        if deadline - now > self._spin:
+            time.sleep(deadline - now - self._spin)
+        while time.perf_counter() < deadline:
+            pass
+        start = time.perf_counter()
+        lateness = start - deadline
+        if lateness >= self.period:  # missed: skip whole periods, never run them late
+            skipped = int(lateness // self.period)
+            self._n += skipped
+            self.missed += skipped
+            self._recent_missed.append(start)
+        self.ticks += 1
+        if lateness > self._late:
+            self.late_ticks += 1
+        self._lateness.append(lateness)
+        self._hist[int(np.searchsorted(self._edges, lateness, side="left"))] += 1
+        self._tick_start = self._stage_t = start
+        self._current = {}
+        return lateness
+
+    def stage(self, name: str) -> None:
+        """Mark the end of stage ``name`` (one of STAGES) within the current tick."""
+        now = time.perf_counter()
+        self._current[name] = now - self._stage_t
+        self._stage_t = now
+
+    def end_tick(self) -> float:
+        """Close the tick; returns its duration, s."""
+        now = time.perf_counter()
+        for name, d in self._current.items():
+            self._stages[name].append(d)
+        duration = now - self._tick_start
+        self._durations.append(duration)
+        return duration
+
+    def missed_in_last(self, seconds: float) -> int:
+        """Missed-deadline events in the last ``seconds`` (for the deadline-storm guard)."""
+        horizon = time.perf_counter() - seconds
+        return sum(1 for t in self._recent_missed if t >= horizon)
+
+    def stats(self) -> LoopStats:
+        lat = np.fromiter(self._lateness, float) if self._lateness else np.zeros(1)
+        dur = np.fromiter(self._durations, float) if self._durations else np.zeros(1)
+        cum = np.cumsum(self._hist)
+        stages = {}
+        for name, values in self._stages.items():
+            a = np.fromiter(values, float) if values else np.zeros(1)
+            stages[name] = {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
+        scheduled = self.ticks + self.missed
+        return LoopStats(
+            period_s=self.period,
+            ticks=self.ticks,
+            late_ticks=self.late_ticks,
+            missed_deadlines=self.missed,
+            missed_fraction=self.missed / scheduled if scheduled else 0.0,
+            lateness_median=float(np.median(lat)),
+            lateness_p99=float(np.percentile(lat, 99)),
+            lateness_max=float(lat.max()),
+            histogram=tuple(
+                (edge, int(c)) for edge, c in zip((*HISTOGRAM_EDGES, math.inf), cum, strict=True)
+            ),
+            stages=stages,
+            tick_duration_p99=float(np.percentile(dur, 99)),
+        )

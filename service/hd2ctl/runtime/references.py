@@ -1,0 +1,107 @@
+"""The service's reference source: a velocity setpoint or profile, rate-limited, integrated
+by the reference robot (docs/api.md, "Reference").
+
+Modes: ``constant`` (v, omega held), ``profile`` (a named profile of
+:data:`hd2ctl.control.reference.PROFILES`, started when it is set), ``piecewise_linear``
+(uploaded (t, v, omega) points, started when set). Whatever the mode, the velocities that
+reach the reference robot are limited in acceleration (a_max in m/s^2, alpha_max in
+rad/s^2), so a step in the setpoint becomes a ramp and the robot is never asked to jump.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hd2ctl.control.reference import (
+    PROFILES,
+    Constant,
+    PiecewiseLinear,
+    ReferenceRobot,
+    VelocityProfile,
+)
+from hd2ctl.types import FloatArray, Reference
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceLimits:
+    """Bounds on what the reference may ask: speeds and accelerations (SI)."""
+
+    v_max: float = 0.8  # m/s
+    omega_max: float = 2.0  # rad/s
+    a_max: float = 1.0  # m/s^2
+    alpha_max: float = 4.0  # rad/s^2
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceSetting:
+    """What the API asked for: the mode and its parameters (validated by the API schema)."""
+
+    mode: str = "constant"
+    v: float = 0.0
+    omega: float = 0.0
+    profile: str | None = None
+    points: tuple[tuple[float, float, float], ...] = ()
+
+    def build(self) -> VelocityProfile:
+        if self.mode == "constant":
+            return Constant(self.v, self.omega)
+        if self.mode == "profile":
+            if self.profile not in PROFILES:
+                raise ValueError(f"unknown profile {self.profile!r}")
+            return PROFILES[self.profile]()
+        if self.mode == "piecewise_linear":
+            return PiecewiseLinear(self.points)
+        raise ValueError(f"unknown reference mode {self.mode!r}")
+
+
+def _toward(value: float, target: float, step: float) -> float:
+    return value + max(-step, min(step, target - value))
+
+
+class ReferenceGenerator:
+    """Owned by the loop: one :meth:`next` per tick gives the reference for that tick."""
+
+    def __init__(self, T: float, limits: ReferenceLimits | None = None) -> None:
+        self.T = T
+        self.limits = limits or ReferenceLimits()
+        self.setting = ReferenceSetting()
+        self._profile: VelocityProfile = self.setting.build()
+        self._t = 0.0  # time since the setting was applied, s
+        self.robot = ReferenceRobot()
+        self.v = 0.0
+        self.omega = 0.0
+        self.rate_limited = False
+
+    def apply(self, setting: ReferenceSetting) -> None:
+        """Take a new setting at a tick boundary; a profile starts from its t = 0."""
+        self._profile = setting.build()
+        self.setting = setting
+        self._t = 0.0
+
+    def restart_at(self, pose: FloatArray) -> None:
+        """Put the reference robot at the robot's pose, at rest (on start)."""
+        self.robot.reset(float(pose[0]), float(pose[1]), float(pose[2]))
+        self.v = self.omega = 0.0
+
+    def hold(self) -> Reference:
+        """The reference while not running: where the robot is told to stay."""
+        self.v = self.omega = 0.0
+        self.robot.set_velocity(0.0, 0.0)
+        return self.robot.reference()
+
+    def next(self) -> Reference:
+        """The reference of this tick (velocities rate-limited), then advance the robot."""
+        lim = self.limits
+        v_t, w_t = self._profile(self._t)
+        v_t = max(-lim.v_max, min(lim.v_max, v_t))
+        w_t = max(-lim.omega_max, min(lim.omega_max, w_t))
+        v = _toward(self.v, v_t, lim.a_max * self.T)
+        w = _toward(self.omega, w_t, lim.alpha_max * self.T)
+        self.rate_limited = not (math.isclose(v, v_t) and math.isclose(w, w_t))
+        self.v, self.omega = v, w
+        self.robot.set_velocity(v, w)
+        ref = self.robot.reference()
+        self.robot.advance(self.T)
+        self._t += self.T
+        return ref
