@@ -23,7 +23,7 @@ class State(StrEnum):
     FAULT = "FAULT"
 
 
-class TransitionRefused(RuntimeError):
+class TransitionRefusedError(RuntimeError):
     """A transition that the current state does not allow; the message says why."""
 
 
@@ -55,9 +55,9 @@ class StateMachine:
 
     def start(self, t: float, *, link_ok: bool) -> Transition:
         if self.state is not State.IDLE:
-            raise TransitionRefused(f"cannot start from {self.state}: reset first")
+            raise TransitionRefusedError(f"cannot start from {self.state}: reset first")
         if not link_ok:
-            raise TransitionRefused("cannot start: the link to the robot is not OK")
+            raise TransitionRefusedError("cannot start: the link to the robot is not OK")
         return self._go(State.RUNNING, "start requested", t)
 
     def stop(self, t: float) -> Transition | None:
