@@ -306,8 +306,8 @@ class Firmware:
         return FirmwareStatus(
             t_s=self._plant_us * 1e-6,
             sample_index=self._sample_index,
-            period_s=self._period_us * 1e-6,
-            watchdog_s=self._watchdog_us * 1e-6,
+            period_s=self._period_us / 1e6,
+            watchdog_s=self._watchdog_us / 1e6,
             motors_enabled=self._motors_on,
             watchdog_tripped=self._tripped,
             estop_latched=self._estop,
