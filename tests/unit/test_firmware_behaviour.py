@@ -43,8 +43,10 @@ def _cmd(
     flags: CommandFlags = ENABLE,
     ts: int = 0,
     key: bytes | None = None,
+    session: int = 0,
 ) -> bytes:
-    return encode(make_command(seq, u1, u2, flags=flags, timestamp_us=ts), key=key)
+    packet = make_command(seq, u1, u2, flags=flags, timestamp_us=ts, session=session)
+    return encode(packet, key=key)
 
 
 def _tick(fw: Firmware) -> TelemetryPayload:
@@ -245,10 +247,11 @@ def test_missed_commands_count_sequence_gaps_and_late_ones_fill_them() -> None:
 def test_signed_firmware_drops_unsigned_and_replayed_commands() -> None:
     key = b"k" * 16
     fw = Firmware(FirmwareConfig(sensors=SensorModel()), key=key, rng=0)
-    assert fw.receive(_cmd(1), 0).reason is DropReason.UNSIGNED
-    assert fw.receive(_cmd(1, key=b"x" * 16), 0).reason is DropReason.BAD_SIGNATURE
-    assert fw.receive(_cmd(1, key=key), 0).accepted
-    assert fw.receive(_cmd(1, key=key), 0).reason is DropReason.REPLAYED
+    sid = fw.session
+    assert fw.receive(_cmd(1, session=sid), 0).reason is DropReason.UNSIGNED
+    assert fw.receive(_cmd(1, key=b"x" * 16, session=sid), 0).reason is DropReason.BAD_SIGNATURE
+    assert fw.receive(_cmd(1, key=key, session=sid), 0).accepted
+    assert fw.receive(_cmd(1, key=key, session=sid), 0).reason is DropReason.REPLAYED
     data = fw.sample(fw.next_sample_us)
     assert data is not None
     assert decode(data, key=key).header.signed  # its telemetry is signed too
@@ -377,9 +380,24 @@ def test_hello_seq_does_not_count_as_a_missed_command() -> None:
 def test_replayed_estop_still_stops_a_signed_robot() -> None:
     key = b"k" * 16
     fw = Firmware(FirmwareConfig(sensors=SensorModel()), key=key, rng=0)
-    stop = _cmd(1, 0.0, 0.0, CommandFlags.ESTOP, key=key)
+    stop = _cmd(1, 0.0, 0.0, CommandFlags.ESTOP, key=key, session=fw.session)
     assert fw.receive(stop, 0).accepted
-    fw.receive(_cmd(2, 0.0, 0.0, CommandFlags.CLEAR_ESTOP, key=key), 10)
+    fw.receive(_cmd(2, 0.0, 0.0, CommandFlags.CLEAR_ESTOP, key=key, session=fw.session), 10)
     assert not fw.status().estop_latched
     assert fw.receive(stop, 20).reason is DropReason.REPLAYED
+    assert fw.status().estop_latched
+
+
+def test_signed_command_of_another_session_is_dropped_but_its_estop_obeyed() -> None:
+    key = b"k" * 16
+    fw = Firmware(FirmwareConfig(sensors=SensorModel()), key=key, rng=0)
+
+    def keyed(seq: int, session: int, flags: CommandFlags = ENABLE) -> bytes:
+        packet = make_command(seq, 6.0, 6.0, flags=flags, timestamp_us=0, session=session)
+        return encode(packet, key=key)
+
+    assert fw.receive(keyed(1, fw.session ^ 1), 0).reason is DropReason.REPLAYED
+    assert fw.status().commands_received == 0
+    assert fw.receive(keyed(2, fw.session), 0).accepted
+    fw.receive(keyed(3, fw.session ^ 1, CommandFlags.ESTOP), 10)
     assert fw.status().estop_latched

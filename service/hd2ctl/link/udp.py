@@ -368,7 +368,8 @@ class RobotLink:
 
         Flags: ENABLE while :attr:`enabled`; ESTOP (with 0 V) after :meth:`estop` until
         :meth:`clear_estop`; then CLEAR_ESTOP (0 V, no ENABLE) until the robot's telemetry
-        shows the latch released.
+        shows the latch released. With a key nothing is sent before the HELLO_ACK (the robot
+        would drop a command without its session); those count in :attr:`commands_unsent`.
         """
         u1, u2 = (float(v) for v in command.u)
         flags = CommandFlags.ENABLE if self.enabled else CommandFlags(0)
@@ -391,6 +392,10 @@ class RobotLink:
         self._send_command(0.0, 0.0, CommandFlags.CLEAR_ESTOP)
 
     def _send_command(self, u1: float, u2: float, flags: CommandFlags) -> None:
+        if self.config.key is not None and self._hello_ack is None:
+            # a keyed robot takes commands of its own session only: wait for the HELLO_ACK
+            self.commands_unsent += 1
+            return
         if not (math.isfinite(u1) and math.isfinite(u2)):  # Command refuses NaN; belt and braces
             u1 = u2 = 0.0
             flags &= ~CommandFlags.ENABLE

@@ -19,8 +19,10 @@ Behaviour, as on the robot:
   any seen is *fresh* and becomes the newest command; an older unseen one (reordered) fills
   its gap in the missed count but is never applied; a repeat is dropped as REPLAYED (with a
   key, the 64-entry replay window of docs/protocol.md decides first). ``commands_missed``
-  counts the seq gaps not (yet) filled. Only the peer (the sender of the last accepted HELLO)
-  is heard: from any other address everything but a HELLO is WRONG_SOURCE.
+  counts the seq gaps not (yet) filled. With a key, a COMMAND of another session (not this
+  boot's id) is dropped as REPLAYED too (its ESTOP still stops). Only the peer (the sender of
+  the last accepted HELLO) is heard: from any other address everything but a HELLO is
+  WRONG_SOURCE.
 * Watchdog: checked at each sample boundary. When no fresh valid command arrived within the
   watchdog time, the next interval gets 0 V and WATCHDOG_TRIPPED, until a fresh command
   arrives. At boot the watchdog is tripped (no command yet).
@@ -366,6 +368,10 @@ class Firmware:
             return Reception(False, DropReason.NON_FINITE, PacketType.COMMAND)
         if cmd.flags & CommandFlags.ESTOP:  # a valid stop is obeyed even if old or repeated
             self._stop_now(now_us)
+        if self._key is not None and packet.header.session != self._session:
+            # signed, but for another boot of this robot: a recorded command replayed
+            self._rejected[str(DropReason.REPLAYED)] += 1
+            return Reception(False, DropReason.REPLAYED, PacketType.COMMAND)
         signed_ok = self._replay is None or self._replay.accept(seq)
         before = self._seqs.newest
         if not (signed_ok and self._seqs.accept(seq)):
