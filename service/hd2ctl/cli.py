@@ -1,9 +1,9 @@
 """The ``hd2ctl`` command: one subcommand per job, each wired in from its own module.
 
-    hd2ctl serve       the control service (docs/deploy.md)
-    hd2ctl emulate     the robot emulator on a UDP port (docs/link.md)
-    hd2ctl reproduce   the paper's scenarios, tables and figures (docs/results.md)
-    hd2ctl demo        a short offline identification and control run, printed
+hd2ctl serve       the control service (docs/deploy.md)
+hd2ctl emulate     the robot emulator on a UDP port (docs/link.md)
+hd2ctl reproduce   the paper's scenarios, tables and figures (docs/results.md)
+hd2ctl demo        a short offline identification and control run, printed
 """
 
 from __future__ import annotations
@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     from hd2ctl.robot.emulator_cli import add_emulate_parser, run_emulate
 
     add_emulate_parser(sub).set_defaults(func=run_emulate)
+    from hd2ctl.serve import add_serve_parser
+
+    add_serve_parser(sub)
+    from hd2ctl.experiments.reproduce_cli import add_reproduce_parser, run_reproduce
+
+    add_reproduce_parser(sub).set_defaults(func=run_reproduce)
     _add_demo_parser(sub)
     return parser
 

@@ -106,6 +106,7 @@ class FixedPeriodLoop:
         self._hist = np.zeros(len(HISTOGRAM_EDGES) + 1, dtype=np.int64)
         self._edges = np.array(HISTOGRAM_EDGES)
         self._tick_start = 0.0
+        self.last_lateness = 0.0
         self._stage_t = 0.0
         self._current: dict[str, float] = {}
         self._recent_missed: deque[float] = deque(maxlen=1000)  # times of missed deadlines
@@ -146,6 +147,7 @@ class FixedPeriodLoop:
         if lateness > self._late:
             self.late_ticks += 1
         self._lateness.append(lateness)
+        self.last_lateness = lateness
         self._hist[int(np.searchsorted(self._edges, lateness, side="left"))] += 1
         self._tick_start = self._stage_t = start
         self._current = {}
@@ -156,6 +158,12 @@ class FixedPeriodLoop:
         now = time.perf_counter()
         self._current[name] = now - self._stage_t
         self._stage_t = now
+
+    def split(self, first: str, first_s: float, second: str, second_s: float) -> None:
+        """Record two stages whose durations were measured by the caller (the engine)."""
+        self._current[first] = first_s
+        self._current[second] = second_s
+        self._stage_t = time.perf_counter()
 
     def end_tick(self) -> float:
         """Close the tick; returns its duration, s."""
@@ -172,12 +180,13 @@ class FixedPeriodLoop:
         return sum(1 for t in self._recent_missed if t >= horizon)
 
     def stats(self) -> LoopStats:
-        lat = np.fromiter(self._lateness, float) if self._lateness else np.zeros(1)
-        dur = np.fromiter(self._durations, float) if self._durations else np.zeros(1)
-        cum = np.cumsum(self._hist)
+        # list() copies a deque atomically under the GIL: safe from another thread
+        lat = np.array(list(self._lateness) or [0.0])
+        dur = np.array(list(self._durations) or [0.0])
+        cum = np.cumsum(self._hist.copy())
         stages = {}
         for name, values in self._stages.items():
-            a = np.fromiter(values, float) if values else np.zeros(1)
+            a = np.array(list(values) or [0.0])
             stages[name] = {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
         scheduled = self.ticks + self.missed
         return LoopStats(

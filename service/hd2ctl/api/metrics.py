@@ -1,0 +1,109 @@
+"""/metrics in the Prometheus text format, built at scrape time from the service's snapshots
+(prometheus_client renders it; nothing is registered globally)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+from prometheus_client import CollectorRegistry, generate_latest
+from prometheus_client.core import (
+    CounterMetricFamily,
+    GaugeMetricFamily,
+    HistogramMetricFamily,
+    Metric,
+)
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+from prometheus_client.registry import Collector
+
+if TYPE_CHECKING:
+    from hd2ctl.runtime.service import ControlService
+
+_STATES = ("IDLE", "RUNNING", "STOPPED_BY_ESTOP", "FAULT")
+_LINK_STATES = ("ok", "degraded", "lost")
+
+
+class _ServiceCollector(Collector):
+    def __init__(self, service: ControlService) -> None:
+        self._service = service
+
+    def collect(self) -> Iterator[Metric]:
+        svc = self._service
+        st = svc.status()
+        loop = svc.loop_stats()
+        link = svc.link_stats()
+
+        state = GaugeMetricFamily("hd2ctl_state", "1 for the current state", labels=["state"])
+        for s in _STATES:
+            state.add_metric([s], 1.0 if st.get("state") == s else 0.0)
+        yield state
+        ls = GaugeMetricFamily("hd2ctl_link_state", "1 for the link state", labels=["state"])
+        for s in _LINK_STATES:
+            ls.add_metric([s], 1.0 if str(link.get("state", "")).lower() == s else 0.0)
+        yield ls
+
+        yield CounterMetricFamily("hd2ctl_ticks", "control ticks run", value=loop.ticks)
+        yield CounterMetricFamily(
+            "hd2ctl_missed_deadlines", "control periods skipped", value=loop.missed_deadlines
+        )
+        yield CounterMetricFamily("hd2ctl_late_ticks", "ticks started late", value=loop.late_ticks)
+        buckets = [(("+Inf" if le == float("inf") else repr(le)), c) for le, c in loop.histogram]
+        yield HistogramMetricFamily(
+            "hd2ctl_tick_lateness_seconds",
+            "tick start minus its deadline",
+            buckets=buckets,
+            sum_value=None,
+        )
+        lat = GaugeMetricFamily(
+            "hd2ctl_tick_lateness_window_seconds", "lateness over the window", labels=["quantile"]
+        )
+        lat.add_metric(["0.5"], loop.lateness_median)
+        lat.add_metric(["0.99"], loop.lateness_p99)
+        lat.add_metric(["1"], loop.lateness_max)
+        yield lat
+        stages = GaugeMetricFamily(
+            "hd2ctl_stage_seconds", "per-stage duration", labels=["stage", "quantile"]
+        )
+        for name, q in loop.stages.items():
+            stages.add_metric([name, "0.5"], q["median"])
+            stages.add_metric([name, "0.99"], q["p99"])
+        yield stages
+
+        for key, help_ in (
+            ("samples", "telemetry samples taken in"),
+            ("predicted_samples", "samples replaced by the identifier's prediction"),
+            ("ticks_without_sample", "ticks with no new telemetry"),
+            ("trained", "EKF training steps"),
+            ("faults", "numeric faults"),
+        ):
+            yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(st.get(key, 0)))
+
+        rtt = GaugeMetricFamily("hd2ctl_link_rtt_seconds", "round-trip time", labels=["stat"])
+        for k in ("last", "min", "median", "p95", "p99", "max"):
+            v = link.get(f"rtt_{k}_s")
+            if v is not None:
+                rtt.add_metric([k], float(v))
+        yield rtt
+        loss = GaugeMetricFamily("hd2ctl_link_loss_ratio", "packet loss", labels=["direction"])
+        for d in ("down", "up"):
+            v = link.get(f"{d}_loss")
+            if v is not None:
+                loss.add_metric([d], float(v))
+        yield loss
+        jitter = link.get("jitter_s")
+        if jitter is not None:
+            yield GaugeMetricFamily(
+                "hd2ctl_link_jitter_seconds", "RFC 3550 interarrival jitter", value=float(jitter)
+            )
+        drops = CounterMetricFamily(
+            "hd2ctl_link_dropped_packets", "packets dropped", labels=["reason"]
+        )
+        for reason, n in (link.get("drops") or {}).items():
+            drops.add_metric([reason], float(n))
+        yield drops
+
+
+def render_metrics(service: ControlService) -> tuple[bytes, str]:
+    registry = CollectorRegistry(auto_describe=False)
+    registry.register(_ServiceCollector(service))
+    return generate_latest(registry), CONTENT_TYPE_LATEST

@@ -1,0 +1,543 @@
+"""The control service: one thread that owns the loop, the link, the engine and the state.
+
+Everything that changes control state happens in this thread, at a tick boundary. Other
+threads (the HTTP API, the viewer) talk to it in two ways only:
+
+* :meth:`ControlService.submit` queues a validated request and returns a Future that the
+  loop completes once the request is applied (or refused); e-stop additionally raises a flag
+  that the loop checks first thing in every tick;
+* snapshots (:meth:`status`, :meth:`loop_stats`, :meth:`link_stats`, the telemetry hub) are
+  immutable values published by the loop, safe to read from anywhere.
+
+One tick (docs/architecture.md): drain requests -> read the newest telemetry -> engine tick
+(identify, control) -> write the command -> publish (hub, recorder) -> safety checks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import dataclasses
+import logging
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from hd2ctl.config import ServiceConfig
+from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.inverse_optimal import InverseOptimalController
+from hd2ctl.control.kinematic import wrap_angle
+from hd2ctl.control.super_twisting import SuperTwistingController
+from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.link.monitor import LinkState
+from hd2ctl.link.udp import LinkConfig, RobotLink
+from hd2ctl.runtime.engine import ControlEngine, TickOutput
+from hd2ctl.runtime.factory import ControllerSettings, build_engine
+from hd2ctl.runtime.loop import FixedPeriodLoop, LoopStats
+from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
+from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
+from hd2ctl.runtime.telemetry import TelemetryHub, rounded
+from hd2ctl.types import Command, Geometry, Measurement, Reference
+
+log = logging.getLogger(__name__)
+
+
+# --- requests the API submits ---------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class SetReference:
+    setting: ReferenceSetting
+
+
+@dataclass(frozen=True, slots=True)
+class SetGains:
+    """Any of the parts; None keeps the current value."""
+
+    controller: str | None = None
+    kinematic: KinematicGains | None = None
+    inverse_optimal: InverseOptimalGains | None = None
+    super_twisting: SuperTwistingGains | None = None
+    ekf: EkfParams | None = None
+    delay: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RunAction:
+    action: str  # start | stop | reset_identifier
+
+
+@dataclass(frozen=True, slots=True)
+class Estop:
+    reason: str = "e-stop requested"
+
+
+@dataclass(frozen=True, slots=True)
+class Reset:
+    """Leave STOPPED_BY_ESTOP or FAULT for IDLE."""
+
+
+Request = SetReference | SetGains | RunAction | Estop | Reset
+
+
+class TickSink(Protocol):
+    """Something fed every tick's frame and every event, in the loop thread; must not block."""
+
+    def tick(self, frame: dict[str, Any]) -> None: ...
+
+    def event(self, event: Event) -> None: ...
+
+
+class RequestRefusedError(RuntimeError):
+    """The loop could not apply a request in the current state (HTTP 409)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    t: float
+    kind: str
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class _Counters:
+    samples: int = 0
+    ticks_without_sample: int = 0
+    trained: int = 0
+    predicted_samples: int = 0  # samples replaced by the prediction (lost)
+    faults: int = 0
+    identifier_resets: int = 0
+
+
+def gains_dict(settings: ControllerSettings, engine: ControlEngine) -> dict[str, Any]:
+    """The gains in force, JSON-ready (what GET /api/gains returns)."""
+    io, st, kin, ekf = (
+        settings.inverse_optimal,
+        settings.super_twisting,
+        settings.kinematic,
+        settings.ekf,
+    )
+    return {
+        "controller": engine.active,
+        "kinematic": dataclasses.asdict(kin),
+        "inverse_optimal": {
+            "P_v": io.P_v.tolist(),
+            "R_v": io.R_v.tolist(),
+            "P_i": io.P_i.tolist(),
+            "R_i": io.R_i.tolist(),
+            "i_max": io.i_max,
+        },
+        "super_twisting": dataclasses.asdict(st),
+        "ekf": dataclasses.asdict(ekf),
+        "delay": engine.identifier.delay,
+    }
+
+
+class ControlService:
+    """Starts and stops the control thread; the only way in is :meth:`submit`."""
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        robot: tuple[str, int],
+        *,
+        hub: TelemetryHub | None = None,
+    ) -> None:
+        self.config = config
+        self.robot_address = robot
+        self.hub = hub if hub is not None else TelemetryHub()
+        self._sinks: list[TickSink] = []
+        self.T = config.service.period
+        self.geometry = Geometry(config.robot.r, config.robot.R)
+        ctl = config.control
+        self.settings = ControllerSettings(
+            u_limit=ctl.u_limit, aligned=ctl.aligned, compensate=ctl.compensate
+        )
+        self.engine = build_engine(self.geometry, self.T, self.settings, ctl.controller, seed=0)
+        r = config.reference
+        self.reference = ReferenceGenerator(
+            self.T, ReferenceLimits(r.v_max, r.omega_max, r.a_max, r.alpha_max)
+        )
+        self.machine = StateMachine()
+        self.loop = FixedPeriodLoop(self.T)
+        key = bytes.fromhex(config.robot.key) if config.robot.key else None
+        self.link = RobotLink(
+            LinkConfig(
+                robot=robot,
+                local=("0.0.0.0", config.robot.local_port),
+                key=key,
+                sample_period_s=self.T,
+                watchdog_s=config.robot.watchdog,
+            )
+        )
+        self.counters = _Counters()
+        self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[Any]]] = (
+            queue.SimpleQueue()
+        )
+        self._estop_flag = threading.Event()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0 = time.monotonic()
+        self._error: BaseException | None = None
+        # snapshots, replaced (never mutated) by the loop thread
+        self._status: dict[str, Any] = {}
+        self._link_snapshot: dict[str, Any] = {}
+        self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
+        self._reference_snapshot: dict[str, Any] = self._reference_dict()
+        self.local_address: tuple[str, int] | None = None
+        self.events: list[Event] = []
+
+    # --- life cycle (any thread) ------------------------------------------------------------
+    def attach(self, sink: TickSink) -> None:
+        """Add a consumer of every frame and event, called in the loop thread (before start):
+        it must only queue (the recorder's write_tick does)."""
+        self._sinks.append(sink)
+
+    def start(self, timeout: float = 10.0) -> None:
+        self._thread = threading.Thread(target=self._thread_main, name="hd2ctl-control")
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError("the control thread did not start")
+        if self._error is not None:
+            raise RuntimeError(f"the control thread failed: {self._error}") from self._error
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Command zero volts, stop the loop, close the link."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def submit(self, request: Request) -> concurrent.futures.Future[Any]:
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        if isinstance(request, Estop):
+            self._estop_flag.set()
+        self._requests.put((request, fut))
+        return fut
+
+    # --- snapshots (any thread) -------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        return self._status
+
+    def loop_stats(self) -> LoopStats:
+        return self.loop.stats()
+
+    def link_stats(self) -> dict[str, Any]:
+        return self._link_snapshot
+
+    def gains(self) -> dict[str, Any]:
+        return self._gains
+
+    def reference_state(self) -> dict[str, Any]:
+        return self._reference_snapshot
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    # --- the control thread -----------------------------------------------------------------
+    def _thread_main(self) -> None:
+        prio = self.config.service.realtime_priority
+        if prio > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                log.info("control thread runs SCHED_FIFO at priority %d", prio)
+            except (PermissionError, AttributeError, OSError) as exc:
+                log.warning("could not set SCHED_FIFO priority %d (%s); running normal", prio, exc)
+        try:
+            asyncio.run(self._run())
+        except BaseException as exc:  # the thread must never die silently
+            self._error = exc
+            log.exception("control thread failed")
+            self._ready.set()
+
+    async def _run(self) -> None:
+        await self.link.start()
+        self.local_address = self.link.local_address
+        log.info(
+            "link bound to %s:%d, robot at %s:%d, period %.1f ms",
+            *self.local_address,
+            *self.robot_address,
+            self.T * 1e3,
+        )
+        self._publish_status()
+        self._ready.set()
+        self.loop.start()
+        next_snapshot = 0.0
+        try:
+            while not self._stop.is_set():
+                await self.loop.wait()
+                self._tick()
+                now = time.monotonic()
+                if now >= next_snapshot:  # ~10 Hz: link and status snapshots
+                    self._link_snapshot = self.link.monitor.snapshot(now).as_dict()
+                    self._publish_status()
+                    next_snapshot = now + 0.1
+        finally:
+            await self._shutdown()
+
+    async def _shutdown(self) -> None:
+        if self.machine.state is State.RUNNING:
+            self.machine.stop(self.now())
+        for _ in range(5):  # zero volts, a few times in case one is lost
+            self.link.write(Command.zero())
+            await asyncio.sleep(self.T)
+        log.info("commanded zero volts; closing the link")
+        self._fail_pending(RuntimeError("the service is stopping"))
+        await self.link.close()
+        self._publish_status()
+
+    def _fail_pending(self, exc: BaseException) -> None:
+        while True:
+            try:
+                _, fut = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if not fut.done():
+                fut.set_exception(exc)
+
+    # --- one tick ---------------------------------------------------------------------------
+    def _tick(self) -> None:
+        t = self.now()
+        if self._estop_flag.is_set():  # e-stop first, before anything else this tick
+            self._estop_flag.clear()
+            self._apply_estop("e-stop requested", t)
+        self._drain_requests(t)
+        meas = self.link.read()
+        samples: list[Measurement] = [meas] if meas is not None else []
+        self.loop.stage("read")
+
+        running = self.machine.state is State.RUNNING
+        reference = self.reference.next() if running else self.reference.hold()
+        out = self.engine.tick(samples, reference, armed=running)
+        identify_s, control_s = self.engine.timing
+        self.loop.split("identify", identify_s, "control", control_s)
+        if out.fault is not None:
+            self.counters.faults += 1
+            self._fault(f"numeric fault: {out.fault}", t)
+            self.engine.reset_identifier()
+            out = dataclasses.replace(out, command=Command.zero())
+        command = out.command if self.machine.armed else Command.zero()
+        self.link.write(command)
+        self.loop.stage("write")
+
+        self._count(out, samples)
+        frame = self._frame(t, out, reference, command)
+        self.hub.publish(frame)
+        for sink in self._sinks:
+            sink.tick(frame)
+        self.loop.stage("publish")
+        self._safety_checks(t)
+        self.loop.end_tick()
+
+    def _count(self, out: TickOutput, samples: list[Measurement]) -> None:
+        c = self.counters
+        c.samples += len(samples)
+        c.ticks_without_sample += int(not samples)
+        c.trained += out.trained
+        c.predicted_samples += out.missing
+
+    def _safety_checks(self, t: float) -> None:
+        if self.machine.state is not State.RUNNING:
+            return
+        link_state = self.link.monitor.state
+        if self.config.control.fault_on_link_lost and link_state is LinkState.LOST:
+            self._fault("link LOST: no valid telemetry within the monitor's timeout", t)
+            return
+        ctl = self.config.control
+        missed = self.loop.missed_in_last(ctl.storm_window)
+        if missed >= ctl.storm_misses:
+            self._fault(f"deadline-miss storm: {missed} missed in {ctl.storm_window:g} s", t)
+
+    def _fault(self, reason: str, t: float) -> None:
+        tr = self.machine.fault(t, reason)
+        if tr is not None:
+            log.warning("FAULT: %s", reason)
+            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": reason})
+
+    def _apply_estop(self, reason: str, t: float) -> None:
+        self.link.estop()
+        self.link.write(Command.zero())
+        tr = self.machine.estop(t, reason)
+        if tr is not None:
+            log.warning("E-STOP: %s", reason)
+            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": reason})
+
+    # --- requests ---------------------------------------------------------------------------
+    def _drain_requests(self, t: float) -> None:
+        while True:
+            try:
+                request, fut = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                result = self._apply(request, t)
+            except (TransitionRefusedError, RequestRefusedError, ValueError) as exc:
+                if not fut.done():
+                    fut.set_exception(exc)
+            except Exception as exc:  # never let a request kill the loop
+                log.exception("applying %r failed", request)
+                if not fut.done():
+                    fut.set_exception(exc)
+            else:
+                if not fut.done():
+                    fut.set_result(result)
+
+    def _apply(self, request: Request, t: float) -> Any:
+        if isinstance(request, Estop):
+            self._apply_estop(request.reason, t)
+            return self._publish_status()
+        if isinstance(request, Reset):
+            self.link.clear_estop()
+            tr = self.machine.reset(t)
+            if tr is not None:
+                self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": tr.reason})
+            return self._publish_status()
+        if isinstance(request, RunAction):
+            return self._run_action(request.action, t)
+        if isinstance(request, SetReference):
+            self.reference.apply(request.setting)
+            self._reference_snapshot = self._reference_dict()
+            self._event(t, "reference", self._reference_snapshot)
+            return self._reference_snapshot
+        if isinstance(request, SetGains):
+            return self._set_gains(request, t)
+        raise ValueError(f"unknown request {request!r}")
+
+    def _run_action(self, action: str, t: float) -> dict[str, Any]:
+        if action == "start":
+            link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
+            tr = self.machine.start(t, link_ok=link_ok)
+            self.reference.restart_at(self.engine.model.model().x)
+            for c in self.engine.controllers.values():
+                c.reset(None)
+            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": tr.reason})
+        elif action == "stop":
+            tr2 = self.machine.stop(t)
+            if tr2 is not None:
+                self._event(t, "state", {"from": tr2.old, "to": tr2.new, "reason": tr2.reason})
+        elif action == "reset_identifier":
+            self.engine.reset_identifier()
+            self.counters.identifier_resets += 1
+            self._event(t, "identifier_reset", {})
+        else:
+            raise ValueError(f"unknown action {action!r}")
+        return self._publish_status()
+
+    def _set_gains(self, g: SetGains, t: float) -> dict[str, Any]:
+        s = self.settings
+        if g.controller is not None and g.controller not in self.engine.controllers:
+            raise ValueError(f"unknown controller {g.controller!r}")
+        self.settings = s = dataclasses.replace(
+            s,
+            kinematic=g.kinematic or s.kinematic,
+            inverse_optimal=g.inverse_optimal or s.inverse_optimal,
+            super_twisting=g.super_twisting or s.super_twisting,
+            ekf=g.ekf or s.ekf,
+        )
+        for c in self.engine.controllers.values():
+            if isinstance(c, InverseOptimalController):
+                c.tracker.gains, c.gains = s.kinematic, s.inverse_optimal
+            elif isinstance(c, SuperTwistingController):
+                c.tracker.gains, c.gains = s.kinematic, s.super_twisting
+        if g.ekf is not None:
+            self.engine.identifier.ekf.set_params(g.ekf)
+        if g.delay is not None:
+            self.engine.identifier.delay = g.delay
+        if g.controller is not None:
+            self.engine.select(g.controller)
+        self._gains = gains_dict(self.settings, self.engine)
+        self._event(t, "gains", self._gains)
+        return self._gains
+
+    # --- snapshots and frames ---------------------------------------------------------------
+    def _event(self, t: float, kind: str, detail: dict[str, Any]) -> None:
+        ev = Event(t, kind, detail)
+        self.events.append(ev)
+        del self.events[:-500]
+        for sink in self._sinks:
+            sink.event(ev)
+
+    def _reference_dict(self) -> dict[str, Any]:
+        s = self.reference.setting
+        return {
+            "mode": s.mode,
+            "v": s.v,
+            "omega": s.omega,
+            "profile": s.profile,
+            "points": [list(p) for p in s.points],
+            "limits": dataclasses.asdict(self.reference.limits),
+        }
+
+    def _publish_status(self) -> dict[str, Any]:
+        st = {
+            "state": str(self.machine.state),
+            "reason": self.machine.reason,
+            "controller": self.engine.active,
+            "link_state": str(self.link.monitor.state),
+            "link_address": _fmt(self.local_address),
+            "robot_address": _fmt(self.robot_address),
+            "period_s": self.T,
+            "uptime_s": self.now(),
+            "ticks": self.loop.ticks,
+            "samples": self.counters.samples,
+            "predicted_samples": self.counters.predicted_samples,
+            "ticks_without_sample": self.counters.ticks_without_sample,
+            "trained": self.counters.trained,
+            "faults": self.counters.faults,
+            "identifier_resets": list(self.engine.identifier.counters.resets),
+            "robot_status": [f.name for f in _flags(self.link.status)],
+        }
+        self._status = st
+        return st
+
+    def _frame(self, t: float, out: TickOutput, ref: Reference, command: Command) -> dict[str, Any]:
+        x = out.x_used
+        e_track = (ref.x_r - x[0], ref.y_r - x[1], wrap_angle(ref.theta_r - x[2]))
+        ctrl = self.engine.controllers[self.engine.active]
+        return {
+            "k": self.loop.ticks,
+            "t": round(t, 6),
+            "state": str(self.machine.state),
+            "controller": out.controller,
+            "x": None if out.sample is None else rounded(out.sample),
+            "x_used": rounded(x),
+            "xhat": rounded(out.xhat_sample),
+            "e_ident": rounded(out.ident_error),
+            "ref": rounded((ref.x_r, ref.y_r, ref.theta_r, ref.v_r, ref.omega_r)),
+            "e_track": rounded(e_track),
+            "chi2_ref": rounded(getattr(ctrl, "chi2_ref", (np.nan, np.nan))),
+            "u": rounded(command.u),
+            "saturated": command.saturated,
+            "lost": out.sample is None,
+            "horizon": out.horizon,
+            "link": {
+                "state": str(self.link.monitor.state),
+                "rtt_s": self._link_snapshot.get("rtt_last_s"),
+                "loss_down": self._link_snapshot.get("down_loss_window"),
+                "loss_up": self._link_snapshot.get("up_loss_window"),
+                "jitter_s": self._link_snapshot.get("jitter_s"),
+                "age_s": self._link_snapshot.get("age_last_s"),
+            },
+            "loop": {
+                "lateness_s": round(self.loop.last_lateness, 7),
+                "missed": self.loop.missed,
+            },
+        }
+
+
+def _fmt(addr: tuple[str, int] | None) -> str | None:
+    return None if addr is None else f"{addr[0]}:{addr[1]}"
+
+
+def _flags(status: Any) -> list[Any]:
+    if status is None:
+        return []
+    return [f for f in type(status) if f in status and f.name]

@@ -1,0 +1,195 @@
+"""``hd2ctl serve``: the composition root of the live service (docs/deploy.md).
+
+Loads the configuration (file < HD2CTL_* environment < flags), starts the robot emulator as a
+child process when no robot address is configured (it then speaks the same UDP protocol on
+loopback; being a process of its own it has its own core and GIL), starts the control
+thread, the recorder, the 3D viewer and the HTTP server, and on SIGINT/SIGTERM stops them in
+the safe order: HTTP first, then the control thread (which commands zero volts), then the
+emulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from hd2ctl.config import ConfigError, ServiceConfig, load_config, parse_address
+
+log = logging.getLogger("hd2ctl")
+
+
+def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "serve", help="run the control service (embedded emulator when no --robot)"
+    )
+    p.add_argument("--config", metavar="FILE", help="TOML configuration file")
+    p.add_argument("--host", help="HTTP bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="HTTP port (default 8000)")
+    p.add_argument("--period", type=float, metavar="SECONDS", help="control period T")
+    p.add_argument("--robot", metavar="HOST:PORT", help="the robot; none = embedded emulator")
+    p.add_argument("--record-dir", metavar="DIR", help="where recordings go")
+    p.add_argument("--no-record", action="store_true", help="do not record runs")
+    p.add_argument("--viewer-port", type=int, help="3D viewer port (0 = off)")
+    p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=run_serve)
+    return p
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    return {
+        "service": {
+            "host": args.host,
+            "port": args.port,
+            "period": args.period,
+            "record_dir": args.record_dir,
+            "record": False if args.no_record else None,
+            "viewer_port": args.viewer_port,
+            "log_level": args.log_level,
+        },
+        "robot": {"address": args.robot},
+    }
+
+
+class EmbeddedEmulator:
+    """``hd2ctl emulate`` as a child process on a free loopback port."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        e = config.emulator
+        cmd = [
+            sys.executable,
+            "-m",
+            "hd2ctl.cli",
+            "emulate",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--control-port",
+            "0",
+            "--period",
+            repr(config.service.period),
+            "--watchdog",
+            repr(config.robot.watchdog),
+            "--seed",
+            str(e.seed),
+            "--down-delay-ms",
+            repr(e.down_delay_ms),
+            "--up-delay-ms",
+            repr(e.up_delay_ms),
+            "--down-loss",
+            repr(e.down_loss),
+            "--up-loss",
+            repr(e.up_loss),
+        ]
+        if e.plant:
+            cmd += ["--plant", e.plant]
+        if config.robot.key:
+            cmd += ["--key", config.robot.key]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        try:
+            ready = json.loads(line)
+            self.address: tuple[str, int] = ("127.0.0.1", int(ready["port"]))
+            self.control_port: int | None = ready.get("control_port")
+        except (ValueError, KeyError, TypeError):
+            self.stop()
+            raise RuntimeError(f"the embedded emulator did not start: {line!r}") from None
+        log.info("embedded emulator (pid %d) on 127.0.0.1:%d", self.proc.pid, self.address[1])
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        log.info("embedded emulator stopped")
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config, overrides=_overrides(args))
+    except ConfigError as exc:
+        print(f"hd2ctl serve: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(
+        level=config.service.log_level.upper(),
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+    )
+    sys.setswitchinterval(config.service.switch_interval)
+    t_start = time.monotonic()
+    with ExitStack() as stack:
+        if config.robot.address:
+            robot = parse_address(config.robot.address)
+            log.info("robot at %s:%d", *robot)
+        else:
+            emulator = EmbeddedEmulator(config)
+            stack.callback(emulator.stop)
+            robot = emulator.address
+        return _serve(config, robot, stack, t_start)
+    return 0
+
+
+def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: float) -> int:
+    import uvicorn
+
+    from hd2ctl.api.app import create_app
+    from hd2ctl.runtime.service import ControlService
+
+    recorder = None
+    service = ControlService(config, robot)
+    recordings = None
+    if config.service.record:
+        try:
+            from hd2ctl.api.recordings import RecordingFeed
+        except ImportError:
+            log.warning("recorder not available: runs are not recorded")
+        else:
+            recorder = RecordingFeed(Path(config.service.record_dir), config.public())
+            service.attach(recorder)
+            recordings = recorder
+            stack.callback(recorder.close)
+    viewer_url = None
+    if config.service.viewer_port:
+        try:
+            from hd2ctl.viewer.scene import start_viewer
+        except ImportError:
+            log.info("3D viewer not available")
+        else:
+            viewer = start_viewer(service.hub, config.service.viewer_port)
+            stack.callback(viewer.stop)
+            viewer_url = viewer.url(config.service.host)
+    service.start()
+    stack.callback(service.stop)
+    app = create_app(service, recordings=recordings, viewer_url=viewer_url)
+    host, port = config.service.host, config.service.port
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        log.warning(
+            "HTTP bound to %s: reachable from the network%s",
+            host,
+            "" if config.service.token else " WITHOUT a token for write endpoints",
+        )
+    else:
+        log.info("HTTP bound to %s (this machine only; set service.host to share)", host)
+    server = uvicorn.Server(
+        uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
+    )
+    log.info(
+        "ready in %.1f s: dashboard http://%s:%d/  API docs http://%s:%d/docs",
+        time.monotonic() - t0,
+        host,
+        port,
+        host,
+        port,
+    )
+    server.run()  # returns on SIGINT / SIGTERM
+    log.info("shutting down: zero volts, then stop")
+    return 0
