@@ -38,6 +38,7 @@ class ServiceSection(_Section):
     cors_origins: tuple[str, ...] = ()
     realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = off")
     switch_interval: float = Field(2e-4, gt=0, le=0.01, description="GIL switch interval, s")
+    phase_lock: bool = Field(True, description="lock the tick's phase to the telemetry")
 
 
 class RobotSection(_Section):

@@ -135,7 +135,6 @@ def run_serve(args: argparse.Namespace) -> int:
             stack.callback(emulator.stop)
             robot = emulator.address
         return _serve(config, robot, stack, t_start)
-    return 0
 
 
 def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: float) -> int:

@@ -66,6 +66,7 @@ _U_ENCODE_LIMIT: Final = 1e6  # V; anything beyond is clipped before float32 enc
 _HALF: Final = 1 << 31
 _U32: Final = 0xFFFFFFFF
 _NONCES_KEPT: Final = 8
+_PENDING_KEPT: Final = 256  # samples kept for read_all() between two ticks
 
 Address = tuple[str, int]
 
@@ -105,6 +106,20 @@ class LinkConfig:
 
 def _now_us() -> int:
     return time.monotonic_ns() // 1000
+
+
+def _measurement(packet: Packet) -> Measurement | None:
+    t = packet.payload
+    if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
+        return None
+    applied = t.applied_command_seq
+    return Measurement(
+        t=t.sample_time_us * 1e-6,
+        x=np.array(t.state),
+        u_applied=np.array(t.u_applied),
+        seq=t.sample_index,
+        applied_command_seq=-1 if applied == NO_SEQ else applied,
+    )
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -150,6 +165,7 @@ class RobotLink:
         self._latest: Packet | None = None
         self._latest_arrival: float | None = None
         self._unread = False
+        self._pending: deque[Packet] = deque(maxlen=_PENDING_KEPT)  # new since read_all()
         self._echo: tuple[int, int, int] | None = None  # (seq, timestamp_us, arrival_us)
         self._status_counts: dict[StatusFlags, int] = {f: 0 for f in StatusFlags}
         self._estop = False
@@ -327,6 +343,7 @@ class RobotLink:
             commands_missed=t.commands_missed,
         )
         if arrival is Arrival.NEW:
+            self._pending.append(packet)
             self._latest = packet
             self._latest_arrival = now
             self._unread = True
@@ -342,26 +359,23 @@ class RobotLink:
     def read(self) -> Measurement | None:
         """The newest telemetry not read yet, as a Measurement; None when nothing new came.
 
-        Also one tick for the monitor (call it once per control tick).
+        Also one tick for the monitor (call it, or :meth:`read_all`, once per control tick).
+        """
+        samples = self.read_all()
+        return samples[-1] if samples else None
+
+    def read_all(self) -> list[Measurement]:
+        """Every new telemetry sample since the last read, in arrival order (at most 256).
+
+        The aligned identifier trains on each of them (docs/method.md §6). Also one tick for
+        the monitor.
         """
         now = time.monotonic()
-        packet = self._latest
-        if not self._unread or packet is None:
-            self.monitor.on_tick(now, fresh=False)
-            return None
+        packets = list(self._pending)
+        self._pending.clear()
         self._unread = False
-        self.monitor.on_tick(now, fresh=True)
-        t = packet.payload
-        if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
-            return None
-        applied = t.applied_command_seq
-        return Measurement(
-            t=t.sample_time_us * 1e-6,
-            x=np.array(t.state),
-            u_applied=np.array(t.u_applied),
-            seq=packet.header.seq,
-            applied_command_seq=-1 if applied == NO_SEQ else applied,
-        )
+        self.monitor.on_tick(now, fresh=bool(packets))
+        return [m for m in (_measurement(p) for p in packets) if m is not None]
 
     def write(self, command: Command) -> None:
         """Send ``command`` as one COMMAND packet; never blocks, never raises for a bad link.
@@ -422,6 +436,12 @@ class RobotLink:
             self.monitor.on_command_sent(now_us * 1e-6)
         else:
             self.commands_unsent += 1
+
+    @property
+    def next_command_seq(self) -> int:
+        """The sequence number the next packet (a command, when :meth:`write` is next) gets;
+        the robot reports it back as applied_command_seq."""
+        return self._seq
 
     def _take_seq(self) -> int:
         seq = self._seq

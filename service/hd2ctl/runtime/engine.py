@@ -88,6 +88,7 @@ class TickOutput:
 
 
 _NAN = np.full(N_STATES, np.nan)
+_RESTART_GAP = 1000  # a sample this far behind the newest one means the robot restarted
 _NAN.flags.writeable = False
 
 
@@ -173,10 +174,17 @@ class ControlEngine:
     def _take_aligned(self, samples: Sequence[Measurement]) -> _Taken | None:
         taken: _Taken | None = None
         for s in sorted(samples, key=lambda m: m.seq):
+            if s.seq + _RESTART_GAP < self._last_sample:
+                self._last_sample = -1  # the robot restarted: its sample counter began anew
             if s.seq <= self._last_sample:
                 continue  # a duplicate or a sample older than one already used: never paired
             xhat = _NAN
             missing = 0
+            x_j, u_j = s.x, s.u_applied
+            if not s.is_finite:  # a corrupt sample: counted as non-finite, never trained on
+                x_j = _NAN
+                if not np.isfinite(u_j).all():
+                    u_j = self._command_after(self._last_applied)
             if self._last_sample >= 0:
                 for _ in range(min(s.seq - self._last_sample - 1, self.max_horizon)):
                     # a lost sample: step the model over it with our best guess of the
@@ -184,8 +192,8 @@ class ControlEngine:
                     self.identifier.predict(self._command_after(self._last_applied))
                     self.identifier.observe(None)
                     missing += 1
-                xhat = self.identifier.predict(s.u_applied)  # eq. 22: (x(j-1), u(j-1 -> j))
-            obs = self.identifier.observe(s.x)
+                xhat = self.identifier.predict(u_j)  # eq. 22: (x(j-1), u(j-1 -> j))
+            obs = self.identifier.observe(x_j)
             trained = int(obs.trained) + (taken.trained if taken else 0)
             missing += taken.missing if taken else 0
             taken = _Taken(obs.x_used, xhat, obs.error, trained, missing)
@@ -205,11 +213,19 @@ class ControlEngine:
         return x, horizon
 
     def tick(
-        self, samples: Sequence[Measurement], reference: Reference, *, armed: bool = True
+        self,
+        samples: Sequence[Measurement],
+        reference: Reference,
+        *,
+        armed: bool = True,
+        command_seq: int | None = None,
     ) -> TickOutput:
         """One tick on the samples that arrived since the last one (in any order).
 
         With ``armed`` False the identifier still runs but the command is zero.
+        ``command_seq`` is the sequence number the command will be sent with (the link's),
+        which the robot reports back as applied_command_seq; by default the engine numbers
+        its commands 0, 1, 2, ...
         """
         t_start = time.perf_counter()
         horizon = 0
@@ -246,7 +262,7 @@ class ControlEngine:
             self.reset_identifier()
         t_done = time.perf_counter()
         self.timing = (t_identified - t_start, t_done - t_identified)
-        self._seq += 1
+        self._seq = self._seq + 1 if command_seq is None else command_seq
         self._sent.append((self._seq, np.array(command.u)))
         self._u_last = np.array(command.u)
         newest = max(samples, key=lambda s: s.seq).x if samples else None

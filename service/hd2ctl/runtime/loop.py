@@ -115,6 +115,15 @@ class FixedPeriodLoop:
         self._t0 = time.perf_counter() if now is None else now
         self._n = 0
 
+    def shift(self, delta: float) -> None:
+        """Move every future deadline by ``delta`` seconds (the phase lock does this)."""
+        self._t0 += delta
+
+    @property
+    def last_deadline(self) -> float:
+        """The deadline of the tick in progress (or last run)."""
+        return self._t0 + self._n * self.period
+
     @property
     def deadline(self) -> float:
         return self._t0 + self._n * self.period

@@ -39,6 +39,7 @@ from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
 from hd2ctl.runtime.factory import ControllerSettings, build_engine
 from hd2ctl.runtime.loop import FixedPeriodLoop, LoopStats
+from hd2ctl.runtime.phase import PhaseLock
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
 from hd2ctl.runtime.telemetry import TelemetryHub, rounded
@@ -163,6 +164,9 @@ class ControlService:
         )
         self.machine = StateMachine()
         self.loop = FixedPeriodLoop(self.T)
+        self.phase = PhaseLock(self.T) if config.service.phase_lock else None
+        # the link stamps arrivals with time.monotonic, the loop runs on time.perf_counter
+        self._clock_offset = time.perf_counter() - time.monotonic()
         key = bytes.fromhex(config.robot.key) if config.robot.key else None
         self.link = RobotLink(
             LinkConfig(
@@ -310,13 +314,19 @@ class ControlService:
             self._estop_flag.clear()
             self._apply_estop("e-stop requested", t)
         self._drain_requests(t)
-        meas = self.link.read()
-        samples: list[Measurement] = [meas] if meas is not None else []
+        samples = self.link.read_all()
+        arrival = self.link.latest_arrival
+        if samples and self.phase is not None and arrival is not None:
+            self.loop.shift(
+                self.phase.update(self.loop.last_deadline, arrival + self._clock_offset)
+            )
         self.loop.stage("read")
 
         running = self.machine.state is State.RUNNING
         reference = self.reference.next() if running else self.reference.hold()
-        out = self.engine.tick(samples, reference, armed=running)
+        out = self.engine.tick(
+            samples, reference, armed=running, command_seq=self.link.next_command_seq
+        )
         identify_s, control_s = self.engine.timing
         self.loop.split("identify", identify_s, "control", control_s)
         if out.fault is not None:
@@ -494,6 +504,7 @@ class ControlService:
             "faults": self.counters.faults,
             "identifier_resets": list(self.engine.identifier.counters.resets),
             "robot_status": [f.name for f in _flags(self.link.status)],
+            "phase_lead_s": None if self.phase is None else self.phase.lead,
         }
         self._status = st
         return st
