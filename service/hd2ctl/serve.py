@@ -11,11 +11,14 @@ emulator.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -137,10 +140,27 @@ def run_serve(args: argparse.Namespace) -> int:
         return _serve(config, robot, stack, t_start)
 
 
+def _make_server_class() -> Any:
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        """uvicorn's server without its signal capture: it re-raises the signal after
+        shutting down, which would kill the process before the control thread had commanded
+        zero volts. serve.py installs its own handlers instead."""
+
+        @contextlib.contextmanager
+        def capture_signals(self) -> Iterator[None]:
+            yield
+
+    return Server
+
+
 def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: float) -> int:
     import uvicorn
 
     from hd2ctl.api.app import create_app
+
+    _Server = _make_server_class()
     from hd2ctl.runtime.service import ControlService
 
     recorder = None
@@ -178,7 +198,7 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         )
     else:
         log.info("HTTP bound to %s (this machine only; set service.host to share)", host)
-    server = uvicorn.Server(
+    server = _Server(
         uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
     )
     log.info(
@@ -189,6 +209,12 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         host,
         port,
     )
-    server.run()  # returns on SIGINT / SIGTERM
-    log.info("shutting down: zero volts, then stop")
+    def _on_signal(signum: int, _frame: object) -> None:
+        log.info("%s received", signal.Signals(signum).name)
+        server.should_exit = True
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+    server.run()  # returns once a signal asked it to
+    log.info("shutting down: HTTP closed; the control thread commands zero volts, then stops")
     return 0

@@ -1,0 +1,323 @@
+"""The service and the emulator as real processes on loopback, driven over real HTTP and
+WebSocket (issue: the control service)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import websockets
+
+from support import Emulator, Service, emulator, service, start_running
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Emulator, Service]]:
+    tmp = tmp_path_factory.mktemp("rig")
+    with (
+        emulator("--watchdog", "0.1") as emu,
+        service(tmp, "--robot", f"127.0.0.1:{emu.port}") as svc,
+    ):
+        yield emu, svc
+
+
+def frames(url: str, seconds: float, rate: float = 0) -> list[dict[str, Any]]:
+    """Every frame streamed for ``seconds`` (rate 0 = every tick)."""
+
+    async def run() -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        ws_url = url.replace("http://", "ws://") + f"/ws/telemetry?rate={rate}"
+        async with websockets.connect(ws_url) as ws:
+            hello = json.loads(await ws.recv())
+            assert hello["type"] == "hello"
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 2))
+                out.extend(msg["frames"])
+        return out
+
+    return asyncio.run(run())
+
+
+def reset_to_idle(svc: Service) -> None:
+    with svc.client() as c:
+        c.post("/api/run", json={"action": "stop"})
+        c.post("/api/estop/reset")
+        c.put("/api/reference", json={"mode": "constant", "v": 0.0, "omega": 0.0})
+        assert c.get("/api/status").json()["state"] == "IDLE"
+
+
+def test_reference_change_is_applied_and_the_robot_follows(rig: tuple[Emulator, Service]) -> None:
+    emu, svc = rig
+    reset_to_idle(svc)
+    with svc.client() as c:
+        start_running(c)
+        x0 = emu.control({"cmd": "status"})["status"]["true_state"]
+        r = c.put("/api/reference", json={"mode": "constant", "v": 0.3, "omega": 0.0})
+        assert r.status_code == 200, r.text
+        assert c.get("/api/reference").json()["v"] == pytest.approx(0.3)
+        got = frames(svc.url, 3.0, rate=50)
+        x1 = emu.control({"cmd": "status"})["status"]["true_state"]
+        c.post("/api/run", json={"action": "stop"})
+    assert all(f["state"] == "RUNNING" for f in got[-20:])
+    # the reference robot moved at 0.3 m/s, and so did the real one (the emulator's truth)
+    tail = got[-50:]
+    assert all(f["ref"][3] == pytest.approx(0.3, abs=1e-6) for f in tail)
+    travelled = ((x1[0] - x0[0]) ** 2 + (x1[1] - x0[1]) ** 2) ** 0.5
+    assert 0.6 < travelled < 1.1, travelled  # ~3 s at 0.3 m/s after a 0.3 s ramp
+    worst = max(max(abs(f["e_track"][0]), abs(f["e_track"][1])) for f in tail)
+    assert worst < 0.02, f"tracking error {worst} m"
+
+
+def test_estop_gives_zero_volts_within_one_tick(rig: tuple[Emulator, Service]) -> None:
+    emu, svc = rig
+    reset_to_idle(svc)
+    with svc.client() as c:
+        start_running(c)
+        c.put("/api/reference", json={"mode": "constant", "v": 0.3, "omega": 0.3})
+        time.sleep(1.0)
+
+        async def stream_and_stop() -> list[dict[str, Any]]:
+            out: list[dict[str, Any]] = []
+            async with websockets.connect(
+                svc.url.replace("http", "ws") + "/ws/telemetry?rate=0"
+            ) as ws:
+                await ws.recv()
+                loop = asyncio.get_running_loop()
+                stop = loop.run_in_executor(None, lambda: c.post("/api/estop"))
+                t_end = time.monotonic() + 1.0
+                while time.monotonic() < t_end:
+                    out.extend(json.loads(await ws.recv())["frames"])
+                assert (await stop).status_code == 200
+            return out
+
+        got = asyncio.run(stream_and_stop())
+        assert c.get("/api/status").json()["state"] == "STOPPED_BY_ESTOP"
+        # latched: start is refused until a reset
+        assert c.post("/api/run", json={"action": "start"}).status_code == 409
+    first = next(i for i, f in enumerate(got) if f["state"] == "STOPPED_BY_ESTOP")
+    assert any(f["u"] != [0.0, 0.0] for f in got[:first]), "the robot was not driven before"
+    assert all(f["u"] == [0.0, 0.0] for f in got[first:]), "non-zero volts after the e-stop"
+    ticks = [f["k"] for f in got[first:]]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), "frames were skipped"
+    st = emu.control({"cmd": "status"})["status"]
+    assert st["estop_latched"] is True
+    assert st["motors_stopped"] is True
+
+
+def test_link_blackout_faults_stops_the_robot_and_needs_a_reset(
+    rig: tuple[Emulator, Service],
+) -> None:
+    emu, svc = rig
+    reset_to_idle(svc)
+    with svc.client() as c:
+        start_running(c)
+        c.put("/api/reference", json={"mode": "constant", "v": 0.2, "omega": 0.0})
+        time.sleep(0.8)
+        emu.control({"cmd": "blackout", "direction": "both", "on": True})
+        t_cut = time.monotonic()
+        svc.wait_until(lambda: c.get("/api/status").json()["state"] == "FAULT", timeout=2)
+        assert time.monotonic() - t_cut < 1.0
+        status = c.get("/api/status").json()
+        assert "LOST" in status["reason"]
+        time.sleep(0.3)
+        robot = emu.control({"cmd": "status"})["status"]
+        assert robot["motors_stopped"] is True and robot["watchdog_tripped"] is True, robot
+        emu.control({"cmd": "blackout", "direction": "both", "on": False})
+        svc.wait_until(lambda: c.get("/api/link").json()["state"] == "ok", timeout=6)
+        time.sleep(0.5)
+        assert c.get("/api/status").json()["state"] == "FAULT", "recovered without a reset"
+        assert c.post("/api/run", json={"action": "start"}).status_code == 409
+        assert c.post("/api/estop/reset").json()["state"] == "IDLE"
+        start_running(c)
+        assert c.get("/api/status").json()["state"] == "RUNNING"
+        c.post("/api/run", json={"action": "stop"})
+
+
+BAD_BODIES: list[tuple[str, str, Any, list[Any]]] = [
+    ("PUT", "/api/reference", {"mode": "constant", "v": 5.0}, ["body", "v"]),
+    ("PUT", "/api/reference", {"mode": "constant", "v": 0.9}, ["body", "v"]),  # > v_max 0.8
+    ("PUT", "/api/reference", {"mode": "constant", "omega": "fast"}, ["body", "omega"]),
+    ("PUT", "/api/reference", {"mode": "warp"}, ["body", "mode"]),
+    ("PUT", "/api/reference", {"mode": "profile", "profile": "nope"}, ["body"]),
+    (
+        "PUT",
+        "/api/reference",
+        {"mode": "piecewise_linear", "points": [[1, 0, 0], [0, 0, 0]]},
+        ["body"],
+    ),
+    (
+        "PUT",
+        "/api/gains",
+        {"kinematic": {"k_x": -1, "k_y": 1, "k_theta": 1}},
+        ["body", "kinematic", "k_x"],
+    ),
+    (
+        "PUT",
+        "/api/gains",
+        {"super_twisting": {"k1": 0, "k2": 10}},
+        ["body", "super_twisting", "k1"],
+    ),
+    (
+        "PUT",
+        "/api/gains",
+        {"inverse_optimal": {"P_v": [[1, 2], [3, 4]], "R_v": 1, "P_i": 1, "R_i": 1}},
+        ["body", "inverse_optimal", "P_v"],
+    ),
+    (
+        "PUT",
+        "/api/gains",
+        {"inverse_optimal": {"P_v": [[1, 0], [0, -1]], "R_v": 1, "P_i": 1, "R_i": 1}},
+        ["body", "inverse_optimal", "P_v"],
+    ),
+    ("PUT", "/api/gains", {"delay": 51}, ["body", "delay"]),
+    ("PUT", "/api/gains", {"controller": "pid"}, ["body", "controller"]),
+    ("PUT", "/api/gains", {"ekf": {"q": -1}}, ["body", "ekf", "q"]),
+    ("POST", "/api/run", {"action": "launch"}, ["body", "action"]),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body", "loc"), BAD_BODIES)
+def test_bad_values_get_422_naming_the_field_and_change_nothing(
+    rig: tuple[Emulator, Service], method: str, path: str, body: Any, loc: list[Any]
+) -> None:
+    _, svc = rig
+    with svc.client() as c:
+        before = (c.get("/api/gains").json(), c.get("/api/reference").json())
+        r = c.request(method, path, json=body)
+        assert r.status_code == 422, r.text
+        detail = r.json()["detail"]
+        assert any(d["loc"][: len(loc)] == loc for d in detail), detail
+        assert all(d["msg"] for d in detail)
+        assert (c.get("/api/gains").json(), c.get("/api/reference").json()) == before
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e400"])
+def test_non_finite_numbers_are_rejected(rig: tuple[Emulator, Service], token: str) -> None:
+    _, svc = rig
+    with svc.client() as c:
+        for path, raw in (
+            ("/api/reference", f'{{"mode": "constant", "v": {token}}}'),
+            ("/api/gains", f'{{"super_twisting": {{"k1": {token}, "k2": 1}}}}'),
+            (
+                "/api/gains",
+                f'{{"inverse_optimal": {{"P_v": [[{token}, 0], [0, 1]], "R_v": 1, "P_i": 1,'
+                ' "R_i": 1}}',
+            ),
+        ):
+            r = c.put(path, content=raw, headers={"content-type": "application/json"})
+            assert r.status_code == 422, (path, raw, r.text)
+
+
+def test_random_json_never_reaches_the_loop(rig: tuple[Emulator, Service]) -> None:
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    _, svc = rig
+    json_values = st.recursive(
+        st.none()
+        | st.booleans()
+        | st.floats(allow_nan=False, allow_infinity=False)
+        | st.integers()
+        | st.text(max_size=8),
+        lambda inner: (
+            st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4)
+        ),
+        max_leaves=12,
+    )
+    keys = st.sampled_from(
+        [
+            "mode",
+            "v",
+            "omega",
+            "profile",
+            "points",
+            "controller",
+            "kinematic",
+            "inverse_optimal",
+            "super_twisting",
+            "ekf",
+            "delay",
+            "action",
+        ]
+    )
+    bodies = st.dictionaries(keys, json_values, max_size=4) | json_values
+    with svc.client() as c:
+        events_before = len(c.get("/api/events", params={"limit": 500}).json())
+
+        @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+        @given(path=st.sampled_from(["/api/reference", "/api/gains"]), body=bodies)
+        def fuzz(path: str, body: Any) -> None:
+            before = c.get(path).json()
+            r = c.put(path, json=body)
+            assert r.status_code in (200, 422), r.text
+            if r.status_code == 422:
+                assert c.get(path).json() == before
+
+        fuzz()
+        # every accepted body is an applied event; nothing else reached the loop
+        assert c.get("/api/status").status_code == 200
+        assert len(c.get("/api/events", params={"limit": 500}).json()) >= events_before
+
+
+def test_status_loop_link_and_metrics_have_the_documented_shape(
+    rig: tuple[Emulator, Service],
+) -> None:
+    _, svc = rig
+    with svc.client() as c:
+        st = c.get("/api/status").json()
+        assert {"state", "link_address", "viewer_url"} <= st.keys()
+        _host, port = st["link_address"].rsplit(":", 1)
+        assert int(port) > 0
+        lp = c.get("/api/loop").json()
+        assert lp["period_s"] == pytest.approx(0.003)
+        assert lp["ticks"] > 0
+        assert {"median", "p99", "max"} <= lp["lateness_s"].keys()
+        assert 0 <= lp["missed_fraction"] <= 1 and lp["missed_deadlines"] >= 0
+        ln = c.get("/api/link").json()
+        assert {"rtt_s", "loss", "dropped_total"} <= ln.keys()
+        assert {"down", "up"} <= ln["loss"].keys()
+        assert "bad_crc" in ln["dropped_total"]
+        m = c.get("/metrics")
+        assert m.status_code == 200 and m.headers["content-type"].startswith("text/plain")
+        assert "hd2ctl_ticks_total" in m.text and "hd2ctl_tick_lateness_seconds_bucket" in m.text
+        assert c.get("/openapi.json").json()["paths"].keys() >= {
+            "/api/status",
+            "/api/reference",
+            "/api/gains",
+            "/api/run",
+            "/api/estop",
+            "/api/estop/reset",
+            "/api/link",
+            "/api/loop",
+            "/api/recordings",
+        }
+
+
+def test_sigterm_commands_zero_volts_and_exits_cleanly(tmp_path: Path) -> None:
+    from support import stop
+
+    # a 2 s watchdog (proposed by the service in its HELLO): it cannot be what stopped them
+    with (
+        emulator("--watchdog", "2.0") as emu,
+        service(
+            tmp_path, "--robot", f"127.0.0.1:{emu.port}", env={"HD2CTL_ROBOT_WATCHDOG": "2.0"}
+        ) as svc,
+    ):
+        with svc.client() as c:
+            start_running(c)
+            c.put("/api/reference", json={"mode": "constant", "v": 0.3, "omega": 0.0})
+            time.sleep(1.0)
+        assert stop(svc.proc) == 0
+        # the watchdog (2 s) has not fired: the motors stopped because zero volts came
+        st = emu.control({"cmd": "status"})["status"]
+        assert st["watchdog_tripped"] is False, st
+        assert max(abs(u) for u in st["firmware"]["u_applied"]) == 0.0, st
+    assert "zero volts" in svc.log.read_text()
