@@ -33,7 +33,7 @@ def _positive(name: str, value: float, upper: float = math.inf) -> float:
 
 def spd_matrix(name: str, value: npt.ArrayLike, upper: float = 1e9) -> FloatArray:
     """A 2x2 symmetric positive definite matrix (a scalar s means s I); raises GainError."""
-    arr = np.asarray(value, dtype=np.float64)
+    arr = np.array(value, dtype=np.float64)  # a private copy: never the caller's array
     if arr.ndim == 0:
         arr = float(arr) * np.eye(2)
     if arr.shape != (2, 2):
