@@ -13,8 +13,9 @@ import hmac
 import json
 import logging
 import math
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Protocol
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
@@ -53,8 +54,18 @@ REQUEST_TIMEOUT_S = 2.0
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
 
 
-class Recordings:
-    """What the API needs from the recorder (runtime/recorder.py provides it)."""
+class Recordings(Protocol):
+    """What the API needs from the recorder (api/recordings.py provides it)."""
+
+    def list(self) -> list[dict[str, Any]]: ...
+
+    def path(self, recording_id: str) -> Path: ...
+
+    def csv_lines(self, recording_id: str) -> Iterator[str]: ...
+
+
+class _NoRecordings:
+    """Recording switched off: nothing to list, nothing to download."""
 
     def list(self) -> list[dict[str, Any]]:
         return []
@@ -62,7 +73,7 @@ class Recordings:
     def path(self, recording_id: str) -> Path:
         raise KeyError(recording_id)
 
-    def csv_lines(self, recording_id: str) -> Any:
+    def csv_lines(self, recording_id: str) -> Iterator[str]:
         raise KeyError(recording_id)
 
 
@@ -91,7 +102,7 @@ def create_app(
 ) -> FastAPI:
     cfg = service.config
     token = cfg.service.token
-    recs = recordings or Recordings()
+    recs: Recordings = recordings if recordings is not None else _NoRecordings()
     app = FastAPI(
         title="hd2ctl",
         version=__version__,
@@ -289,7 +300,7 @@ def create_app(
                     headers={"Content-Disposition": f'attachment; filename="{recording_id}.csv"'},
                 )
             path = recs.path(recording_id)
-        except (KeyError, ValueError):
+        except (KeyError, ValueError, FileNotFoundError):
             raise HTTPException(404, f"no recording {recording_id!r}") from None
         return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
