@@ -1,10 +1,10 @@
 """Recorder: every tick of every run to an MCAP file that Foxglove opens (docs/recordings.md).
 
 One job: the control loop hands over a tick frame or an event; a writer thread of the recorder
-serialises it to JSON and appends it to the run's MCAP file. The calling thread only takes a
-lock that no other kind of thread takes, counts, and puts the item on a queue
-(:meth:`Recorder.write_tick` costs about a microsecond and never waits for the writer or the
-disk). When the queue is full the item is dropped and counted, never raised.
+serialises it to JSON and appends it to the run's MCAP file. The calling thread only checks,
+counts and puts the item on a queue, under a lock that the writer thread never takes, so
+:meth:`Recorder.write_tick` never waits for the writer or the disk (its measured cost is in
+docs/recordings.md). When the queue is full the item is dropped and counted, never raised.
 
 File layout, one file per run, ``<directory>/<id>.mcap`` with ``id`` like
 ``20261213T021500Z-3fa2c1`` (UTC start time, then 6 random hex digits):
@@ -199,11 +199,12 @@ class RecordedMessage:
 
 @dataclass(frozen=True, slots=True)
 class ReadResult:
-    """Messages of one channel read back from a recording, in log-time order.
+    """Messages of one channel read back from a recording.
 
-    complete: the file had its footer and was read through its index; otherwise it was read
-    record by record up to the first incomplete or damaged record, and ``ignored_bytes`` is
-    how much of the file came after that point.
+    complete: the file had its footer and was read through its index (with make_reader, in
+    log-time order); otherwise it was read record by record (in the order written, the same
+    when t_ns never goes back) up to the first incomplete or damaged record, and
+    ``ignored_bytes`` is how much of the file came after that point.
     """
 
     messages: tuple[RecordedMessage, ...]
@@ -349,9 +350,9 @@ class _Run:
         self.error: BaseException | None = None
         self.accepted = 0
         self.taken = 0
-        self.sequences = [0, 0, 0]
+        self.sequences = [0, 0, 0]  # write_* calls per channel, dropped ones included
         self.dropped = 0  # by producers (queue full, writer failed)
-        self.rejected = 0  # by the writer (not JSON-serialisable)
+        self.rejected = 0  # by the writer (not JSON-serialisable, or after it failed)
         self.dropped_logged = 0
         self.written = 0
         self.size = 0
@@ -454,7 +455,7 @@ class Recorder:
             if run.closing:
                 return False
             seq = run.sequences[channel]
-            run.sequences[channel] = (seq + 1) % _U32
+            run.sequences[channel] = seq + 1
             depth = run.accepted - run.taken
             if run.failed or depth >= self._queue_size:
                 run.dropped += 1
@@ -633,10 +634,9 @@ class Recorder:
                 run.file.close()
 
     def _write_until_stopped(self, run: _Run) -> None:
-        # Poll, never block on the queue: a put then wakes no thread, which keeps write_tick
-        # at a fraction of a microsecond (a put that wakes a waiting writer costs the loop a
-        # futex wake and often two context switches, ~10 us on a busy machine). Each poll
-        # drains what came in the last _POLL_S in one go, while the loop sleeps.
+        # Poll, never block on the queue: a put then wakes no thread (a put to a queue that a
+        # thread waits on costs the caller a futex wake, often a context switch too). Each
+        # poll drains what came in the last _POLL_S, a few ticks' worth (~20 us each).
         next_flush = run.last_flush + self._flush_interval
         while True:
             time.sleep(max(0.0, min(_POLL_S, next_flush - time.monotonic())))
@@ -666,7 +666,7 @@ class Recorder:
                     "recording %s: a %s message not recorded: %s", run.id, _TOPICS[channel], exc
                 )
             return
-        run.writer.add_message(run.channel_ids[channel], t, data, t, seq)
+        run.writer.add_message(run.channel_ids[channel], t, data, t, seq % _U32)
         run.written += 1
 
     def _flush(self, run: _Run, now: float) -> None:
@@ -707,7 +707,7 @@ class Recorder:
             if item is None:
                 return
             run.taken += 1
-            run.dropped += 1
+            run.rejected += 1
 
 
 def _fsync_directory(directory: Path) -> None:
