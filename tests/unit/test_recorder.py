@@ -16,6 +16,7 @@ import shutil
 import tempfile
 import threading
 import time
+import zlib
 from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
@@ -25,7 +26,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk, Footer, Message, MessageIndex, SummaryOffset
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from hd2ctl.runtime.recorder import (
     CONFIG_TOPIC,
@@ -142,6 +146,65 @@ def test_recording_10000_ticks_opens_with_make_reader(tmp_path: Path) -> None:
         linear = NonSeekingReader(f, validate_crcs=True)
         assert sum(1 for _ in linear.iter_messages(log_time_order=False)) == 10_011
     assert info.path.read_bytes()[-8:] == b"\x89MCAP0\r\n"
+
+
+def test_finished_file_indexes_point_at_their_records(small_recording: Path) -> None:
+    """What ``mcap doctor`` checks: every offset in the summary lands on the right record."""
+    data = small_recording.read_bytes()
+
+    def record_at(offset: int) -> Any:
+        return next(
+            StreamReader(io.BytesIO(data[offset:]), skip_magic=True, emit_chunks=True).records
+        )
+
+    with open(small_recording, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    footer_at = len(data) - 8 - 29
+    footer = record_at(footer_at)
+    assert isinstance(footer, Footer) and footer.summary_start > 0
+    # the summary CRC covers the summary section and the footer up to the CRC field
+    assert zlib.crc32(data[footer.summary_start : footer_at + 25]) == footer.summary_crc
+    offsets = [
+        r
+        for r in StreamReader(
+            io.BytesIO(data[footer.summary_offset_start :]), skip_magic=True
+        ).records
+        if isinstance(r, SummaryOffset)
+    ]
+    assert {o.group_opcode for o in offsets} >= {
+        Opcode.SCHEMA,
+        Opcode.CHANNEL,
+        Opcode.STATISTICS,
+        Opcode.CHUNK_INDEX,
+        Opcode.METADATA_INDEX,
+    }
+    for o in offsets:  # each group holds only records of its opcode, and exactly fills it
+        group = data[o.group_start : o.group_start + o.group_length]
+        pos = 0
+        while pos < len(group):
+            assert group[pos] == o.group_opcode
+            pos += 9 + int.from_bytes(group[pos + 1 : pos + 9], "little")
+        assert pos == len(group)
+    messages = 0
+    for index in summary.chunk_indexes:
+        chunk = record_at(index.chunk_start_offset)
+        assert isinstance(chunk, Chunk) and chunk.compression == index.compression == "zstd"
+        assert index.chunk_length == 9 + 8 + 8 + 8 + 4 + 4 + 4 + 8 + len(chunk.data)
+        records = breakup_chunk(chunk, validate_crc=True)
+        in_chunk = [r for r in records if isinstance(r, Message)]
+        assert min(m.log_time for m in in_chunk) == index.message_start_time
+        assert max(m.log_time for m in in_chunk) == index.message_end_time
+        for channel_id, offset in index.message_index_offsets.items():
+            message_index = record_at(offset)
+            assert isinstance(message_index, MessageIndex)
+            assert message_index.channel_id == channel_id
+            assert [t for t, _ in message_index.records] == [
+                m.log_time for m in in_chunk if m.channel_id == channel_id
+            ]
+        messages += len(in_chunk)
+    assert messages == summary.statistics.message_count
+    assert summary.statistics.chunk_count == len(summary.chunk_indexes)
 
 
 def test_read_ticks_and_events_of_a_finished_recording(small_recording: Path) -> None:
