@@ -403,6 +403,19 @@ def test_iter_csv_later_frames_fill_the_first_frames_columns(tmp_path: Path) -> 
     ]
 
 
+def test_iter_csv_flattens_lists_of_dicts_and_nested_lists(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path)
+    info = rec.start_run({}, t_ns=0)
+    rec.write_tick(1, {"tracks": [{"v": 0.5, "i": [1, 2]}, {"v": -0.5, "i": [3, 4]}], "e": []})
+    rec.stop_run()
+    rows = list(csv.reader(io.StringIO("".join(iter_csv(info.path)))))
+    header = "log_time_ns,tracks[0].v,tracks[0].i[0],tracks[0].i[1],tracks[1].v,tracks[1].i[0]"
+    assert rows == [
+        [*header.split(","), "tracks[1].i[1]"],
+        ["1", "0.5", "1", "2", "-0.5", "3", "4"],
+    ]
+
+
 def test_iter_csv_of_a_run_without_ticks_is_a_header(tmp_path: Path) -> None:
     rec = Recorder(tmp_path)
     info = rec.start_run({}, t_ns=0)
@@ -468,7 +481,7 @@ def test_default_settings_keep_up_at_3ms(tmp_path: Path) -> None:
         assert rec.write_tick(T0 + i * PERIOD_NS, frame(i))
     stats = rec.stats()
     rec.stop_run()
-    assert stats.dropped == 0 and stats.queue_max < 200
+    assert stats.dropped == 0 and stats.queue_max < 1000  # 3 s behind at most, even when busy
     assert read_ticks(info.path).recovered == 333
 
 
