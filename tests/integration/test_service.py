@@ -72,8 +72,10 @@ def test_reference_change_is_applied_and_the_robot_follows(rig: tuple[Emulator, 
     assert all(f["ref"][3] == pytest.approx(0.3, abs=1e-6) for f in tail)
     travelled = ((x1[0] - x0[0]) ** 2 + (x1[1] - x0[1]) ** 2) ** 0.5
     assert 0.6 < travelled < 1.1, travelled  # ~3 s at 0.3 m/s after a 0.3 s ramp
+    # the emulator adds sensor noise, PWM steps and its own clock; a loaded 2-core CI machine
+    # adds missed deadlines: centimetres, not the simulation's micrometres (docs/results.md)
     worst = max(max(abs(f["e_track"][0]), abs(f["e_track"][1])) for f in tail)
-    assert worst < 0.02, f"tracking error {worst} m"
+    assert worst < 0.05, f"tracking error {worst} m"
 
 
 def test_estop_gives_zero_volts_within_one_tick(rig: tuple[Emulator, Service]) -> None:

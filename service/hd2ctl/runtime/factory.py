@@ -70,3 +70,15 @@ def build_engine(
         aligned=settings.aligned,
         compensate=settings.compensate,
     )
+
+
+def warm_up(geometry: Geometry, T: float, settings: ControllerSettings) -> None:
+    """Run a throwaway engine for a few ticks so the compiled kernels are loaded (numba
+    compiles on first use, or loads its cache: ~0.1-2 s) before the real loop starts."""
+    from hd2ctl.types import Measurement, Reference
+
+    engine = build_engine(geometry, T, settings, "inverse_optimal", seed=0)
+    ref = Reference(0.0, 0.0, 0.0, 0.1, 0.0)
+    for k in range(3):
+        sample = Measurement(t=k * T, x=[0.0, 0.0, 0.0, 1.0, 1.0, 0.5, 0.5], seq=k)
+        engine.tick([sample], ref)

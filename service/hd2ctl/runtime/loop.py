@@ -107,6 +107,7 @@ class FixedPeriodLoop:
         self._edges = np.array(HISTOGRAM_EDGES)
         self._tick_start = 0.0
         self.last_lateness = 0.0
+        self.last_skipped = 0  # periods skipped before the current tick
         self._stage_t = 0.0
         self._current: dict[str, float] = {}
         self._recent_missed: deque[float] = deque(maxlen=1000)  # times of missed deadlines
@@ -147,11 +148,13 @@ class FixedPeriodLoop:
             pass
         start = time.perf_counter()
         lateness = start - deadline
+        skipped = 0
         if lateness >= self.period:  # missed: skip whole periods, never run them late
             skipped = int(lateness // self.period)
             self._n += skipped
             self.missed += skipped
             self._recent_missed.append(start)
+        self.last_skipped = skipped
         self.ticks += 1
         if lateness > self._late:
             self.late_ticks += 1

@@ -90,14 +90,22 @@ class ReferenceGenerator:
         self.robot.set_velocity(0.0, 0.0)
         return self.robot.reference()
 
-    def next(self) -> Reference:
-        """The reference of this tick (velocities rate-limited), then advance the robot."""
+    def next(self, skipped: int = 0) -> Reference:
+        """The reference of this tick (velocities rate-limited), then advance the robot.
+
+        ``skipped``: periods the loop skipped before this tick; the reference robot moves on
+        over them too, so it keeps to real time when deadlines are missed.
+        """
         lim = self.limits
+        if skipped:
+            self.robot.advance(skipped * self.T)
+            self._t += skipped * self.T
+        dt = (1 + skipped) * self.T
         v_t, w_t = self._profile(self._t)
         v_t = max(-lim.v_max, min(lim.v_max, v_t))
         w_t = max(-lim.omega_max, min(lim.omega_max, w_t))
-        v = _toward(self.v, v_t, lim.a_max * self.T)
-        w = _toward(self.omega, w_t, lim.alpha_max * self.T)
+        v = _toward(self.v, v_t, lim.a_max * dt)
+        w = _toward(self.omega, w_t, lim.alpha_max * dt)
         self.rate_limited = not (math.isclose(v, v_t) and math.isclose(w, w_t))
         self.v, self.omega = v, w
         self.robot.set_velocity(v, w)

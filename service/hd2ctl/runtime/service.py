@@ -37,7 +37,7 @@ from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.link.monitor import LinkState
 from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
-from hd2ctl.runtime.factory import ControllerSettings, build_engine
+from hd2ctl.runtime.factory import ControllerSettings, build_engine, warm_up
 from hd2ctl.runtime.loop import FixedPeriodLoop, LoopStats
 from hd2ctl.runtime.phase import PhaseLock
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
@@ -263,6 +263,7 @@ class ControlService:
             self._ready.set()
 
     async def _run(self) -> None:
+        warm_up(self.geometry, self.T, self.settings)
         await self.link.start()
         self.local_address = self.link.local_address
         log.info(
@@ -323,7 +324,9 @@ class ControlService:
         self.loop.stage("read")
 
         running = self.machine.state is State.RUNNING
-        reference = self.reference.next() if running else self.reference.hold()
+        reference = (
+            self.reference.next(self.loop.last_skipped) if running else self.reference.hold()
+        )
         out = self.engine.tick(
             samples, reference, armed=running, command_seq=self.link.next_command_seq
         )
