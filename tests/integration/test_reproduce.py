@@ -173,9 +173,16 @@ def test_reproduce_unknown_scenario_or_missing_plant_file_exits_2(tmp_path: Path
     assert proc.returncode == 2 and "none.toml" in proc.stderr
 
 
-def test_reproduce_scenarios_are_the_papers_five() -> None:
+def test_reproduce_scenarios_are_the_papers_five_then_the_realtime_comparison() -> None:
     names = [sc.name for sc in select_scenarios(PlantParams(), 0)]
     assert tuple(names) == SCENARIO_NAMES
+    assert names[:5] == [
+        "simulation",
+        "comparison_inverse_optimal",
+        "comparison_super_twisting",
+        "realtime_1",
+        "realtime_2",
+    ]
 
 
 def test_reproduce_numbers_do_not_depend_on_the_scheduling() -> None:

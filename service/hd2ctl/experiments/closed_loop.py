@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hd2ctl.control.reference import ReferenceRobot, VelocityProfile
+from hd2ctl.control.reference import VelocityProfile
 from hd2ctl.robot.plant import (
     DisturbanceTorque,
     ParameterChange,
@@ -26,6 +26,7 @@ from hd2ctl.robot.plant import (
     TrackedRobotPlant,
 )
 from hd2ctl.runtime.factory import ControllerSettings, build_controllers, build_engine
+from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits
 from hd2ctl.types import N_STATES, FloatArray, Measurement
 
 __all__ = [
@@ -60,6 +61,8 @@ class Scenario:
     disturbance: DisturbanceTorque | None = None
     x0: tuple[float, ...] = (0.0,) * N_STATES
     transient: float = 2.0
+    # the velocities reaching the reference robot are rate-limited as in the service
+    reference_limits: ReferenceLimits = field(default_factory=ReferenceLimits)
     seed: int = 0
     description: str = ""
 
@@ -100,7 +103,10 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     )
     geometry = sc.plant.geometry  # the one thing the laptop side is told about the robot
     engine = build_engine(geometry, sc.T, sc.settings, sc.controller, seed=sc.seed)
-    ref_robot = ReferenceRobot(x0=sc.x0[0], y0=sc.x0[1], theta0=sc.x0[2])
+    # the service's reference generator, with the same acceleration limits
+    refgen = ReferenceGenerator(sc.T, sc.reference_limits)
+    refgen.apply_profile(sc.profile)
+    refgen.restart_at(np.array(sc.x0))
     watchdog_ticks = max(1, round(0.1 / sc.T))
 
     n = round(sc.duration / sc.T)
@@ -134,8 +140,7 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         samples = []
         while downlink and downlink[0][0] <= k:
             samples.append(downlink.popleft()[1])
-        ref_robot.set_velocity(*sc.profile(k * sc.T))
-        reference = ref_robot.reference()
+        reference = refgen.next()
         out = engine.tick(samples, reference)
         if not (sc.loss_up > 0 and rng.random() < sc.loss_up):
             uplink.append((k + sc.delay_up, out.seq, np.array(out.command.u)))
@@ -170,7 +175,6 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         tr["lost"][k] = 0.0 if out.measured else 1.0
         tr["horizon"][k] = out.horizon
         tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
-        ref_robot.advance(sc.T)
         if progress is not None and (k + 1) % 500 == 0:
             progress(500)
     if progress is not None:

@@ -53,8 +53,11 @@ SCENARIO_NAMES: Final = (
     "comparison_super_twisting",
     "realtime_1",
     "realtime_2",
+    "comparison_realtime_inverse_optimal",
+    "comparison_realtime_super_twisting",
 )
-"""The scenarios of :func:`~hd2ctl.experiments.scenarios.paper_scenarios`, in report order."""
+"""The scenarios of :func:`~hd2ctl.experiments.scenarios.paper_scenarios`, in report order:
+the paper's five, then the comparison under the real-time impairments."""
 
 RESULTS_KEYS: Final = ("scenarios", "wall_time_s", "seed", "plant", "machine", "version")
 """Top-level keys of results.json that are always present (more may be added)."""

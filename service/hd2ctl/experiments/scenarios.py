@@ -15,14 +15,15 @@ from hd2ctl.control.reference import FigureEight, PiecewiseLinear, Sinusoid, Ste
 from hd2ctl.experiments.closed_loop import ControllerSettings, Scenario
 from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 
-# Settings found by tests/bench/tune_controllers.py (docs/results.md, "Tuning"); the same
-# kinematic gains for both controllers, each controller's own gains tuned on its own.
+# The grid bests of tests/bench/tune_controllers.py (docs/results.md, "Tuning"): each
+# controller's own gains tuned on its own on the comparison run; one kinematic set, within
+# 1 % of either controller's own best, serves both.
 TUNED = ControllerSettings(
-    kinematic=KinematicGains(k_x=3.0, k_y=20.0, k_theta=5.0),
+    kinematic=KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0),
     inverse_optimal=InverseOptimalGains(
-        P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e5 * np.eye(2), R_i=np.eye(2)
+        P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
     ),
-    super_twisting=SuperTwistingGains(k1=6.0, k2=100.0),
+    super_twisting=SuperTwistingGains(k1=2.0, k2=50.0),
 )
 
 SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)
@@ -46,7 +47,8 @@ REALTIME_2_PROFILE = FigureEight(a=1.0, period=20.0, name="realtime_2")
 
 
 def paper_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
-    """simulation, comparison x2, realtime_1, realtime_2: the paper's five runs."""
+    """simulation, comparison x2, realtime_1, realtime_2 (the paper's five runs), and the
+    comparison again under the real-time impairments (ours)."""
     realtime = dict(
         T=3e-3,
         duration=20.0,
@@ -101,5 +103,16 @@ def paper_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
             profile=REALTIME_2_PROFILE,
             description="as realtime_1 with figure-eight references",
             **realtime,  # type: ignore[arg-type]
+        ),
+        *(
+            Scenario(
+                f"comparison_realtime_{name}",
+                name,
+                profile=COMPARISON_PROFILE,
+                description="the comparison's references under realtime_1's impairments, "
+                f"{name.replace('_', ' ')}",
+                **realtime,  # type: ignore[arg-type]
+            )
+            for name in ("inverse_optimal", "super_twisting")
         ),
     ]

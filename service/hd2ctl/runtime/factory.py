@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
 from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.super_twisting import SuperTwistingController
@@ -80,5 +82,5 @@ def warm_up(geometry: Geometry, T: float, settings: ControllerSettings) -> None:
     engine = build_engine(geometry, T, settings, "inverse_optimal", seed=0)
     ref = Reference(0.0, 0.0, 0.0, 0.1, 0.0)
     for k in range(3):
-        sample = Measurement(t=k * T, x=[0.0, 0.0, 0.0, 1.0, 1.0, 0.5, 0.5], seq=k)
+        sample = Measurement(t=k * T, x=np.array([0.0, 0.0, 0.0, 1.0, 1.0, 0.5, 0.5]), seq=k)
         engine.tick([sample], ref)

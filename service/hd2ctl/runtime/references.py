@@ -75,8 +75,12 @@ class ReferenceGenerator:
 
     def apply(self, setting: ReferenceSetting) -> None:
         """Take a new setting at a tick boundary; a profile starts from its t = 0."""
-        self._profile = setting.build()
+        self.apply_profile(setting.build())
         self.setting = setting
+
+    def apply_profile(self, profile: VelocityProfile) -> None:
+        """Follow ``profile`` from its t = 0 (the offline experiments use this directly)."""
+        self._profile = profile
         self._t = 0.0
 
     def restart_at(self, pose: FloatArray) -> None:
