@@ -159,35 +159,23 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
     import uvicorn
 
     from hd2ctl.api.app import create_app
+    from hd2ctl.api.client import ControlClient
+    from hd2ctl.api.recordings import RecordingsDir
 
     _Server = _make_server_class()
-    from hd2ctl.runtime.service import ControlService
 
-    recorder = None
-    service = ControlService(config, robot)
+    service = ControlClient(config, robot)  # the control process: loop, link, recorder
+    stack.callback(service.stop)
     recordings = None
     if config.service.record:
-        try:
-            from hd2ctl.api.recordings import RecordingFeed
-        except ImportError:
-            log.warning("recorder not available: runs are not recorded")
-        else:
-            recorder = RecordingFeed(Path(config.service.record_dir), config.public())
-            service.attach(recorder)
-            recordings = recorder
-            stack.callback(recorder.close)
+        recordings = RecordingsDir(Path(config.service.record_dir), service.recording_id)
     viewer_url = None
     if config.service.viewer_port:
-        try:
-            from hd2ctl.viewer.scene import start_viewer
-        except ImportError:
-            log.info("3D viewer not available")
-        else:
-            viewer = start_viewer(service.hub, config.service.viewer_port)
-            stack.callback(viewer.stop)
-            viewer_url = viewer.url(config.service.host)
-    service.start()
-    stack.callback(service.stop)
+        from hd2ctl.viewer.scene import start_viewer
+
+        viewer = start_viewer(service.hub, config.service.viewer_port)
+        stack.callback(viewer.stop)
+        viewer_url = viewer.url(config.service.host)
     app = create_app(service, recordings=recordings, viewer_url=viewer_url)
     host, port = config.service.host, config.service.port
     if host not in ("127.0.0.1", "localhost", "::1"):
@@ -209,6 +197,7 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         host,
         port,
     )
+
     def _on_signal(signum: int, _frame: object) -> None:
         log.info("%s received", signal.Signals(signum).name)
         server.should_exit = True

@@ -9,6 +9,7 @@ docs/api.md documents every path.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import hmac
 import json
 import logging
@@ -27,6 +28,7 @@ from starlette.websockets import WebSocketDisconnect
 from hd2ctl import __version__
 from hd2ctl.api.metrics import render_metrics
 from hd2ctl.api.schemas import FieldError, GainsIn, ReferenceIn, RunIn, error_detail
+from hd2ctl.config import ServiceConfig
 from hd2ctl.control.gains import (
     GainError,
     InverseOptimalGains,
@@ -35,11 +37,12 @@ from hd2ctl.control.gains import (
     spd_matrix,
 )
 from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.runtime.loop import LoopStats
 from hd2ctl.runtime.references import ReferenceSetting
 from hd2ctl.runtime.safety import TransitionRefusedError
 from hd2ctl.runtime.service import (
-    ControlService,
     Estop,
+    Event,
     RequestRefusedError,
     Reset,
     RunAction,
@@ -47,11 +50,36 @@ from hd2ctl.runtime.service import (
     SetReference,
 )
 from hd2ctl.runtime.service import Request as LoopRequest
+from hd2ctl.runtime.telemetry import TelemetryHub
 
 log = logging.getLogger(__name__)
 
 REQUEST_TIMEOUT_S = 2.0
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
+
+
+class ControlHandle(Protocol):
+    """What the API needs of the control side: the in-process ControlService or the
+    ControlClient of the control process (api/client.py)."""
+
+    config: ServiceConfig
+    T: float
+    hub: TelemetryHub
+
+    def submit(self, request: LoopRequest) -> concurrent.futures.Future[Any]: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+    def link_stats(self) -> dict[str, Any]: ...
+
+    def loop_stats(self) -> LoopStats: ...
+
+    def gains(self) -> dict[str, Any]: ...
+
+    def reference_state(self) -> dict[str, Any]: ...
+
+    @property
+    def events(self) -> list[Event]: ...
 
 
 class Recordings(Protocol):
@@ -94,7 +122,7 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 
 
 def create_app(
-    service: ControlService,
+    service: ControlHandle,
     *,
     recordings: Recordings | None = None,
     viewer_url: str | None = None,
@@ -333,7 +361,7 @@ def create_app(
     return app
 
 
-async def _stream(ws: WebSocket, service: ControlService, rate: float) -> None:
+async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
     T = service.T
     every = 1 if rate <= 0 or rate * T >= 1 else max(1, round(1 / (rate * T)))
     interval = max(T, every * T)

@@ -17,14 +17,14 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from prometheus_client.registry import Collector
 
 if TYPE_CHECKING:
-    from hd2ctl.runtime.service import ControlService
+    from hd2ctl.api.app import ControlHandle
 
 _STATES = ("IDLE", "RUNNING", "STOPPED_BY_ESTOP", "FAULT")
 _LINK_STATES = ("ok", "degraded", "lost")
 
 
 class _ServiceCollector(Collector):
-    def __init__(self, service: ControlService) -> None:
+    def __init__(self, service: ControlHandle) -> None:
         self._service = service
 
     def collect(self) -> Iterator[Metric]:
@@ -103,7 +103,7 @@ class _ServiceCollector(Collector):
         yield drops
 
 
-def render_metrics(service: ControlService) -> tuple[bytes, str]:
+def render_metrics(service: ControlHandle) -> tuple[bytes, str]:
     registry = CollectorRegistry(auto_describe=False)
     registry.register(_ServiceCollector(service))
     return generate_latest(registry), CONTENT_TYPE_LATEST

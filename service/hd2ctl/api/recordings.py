@@ -1,98 +1,30 @@
-"""Recording runs and serving them: the glue between the loop, the recorder and the API.
-
-A run is recorded from the tick the service enters RUNNING until one second after it leaves
-it (so the stop, the e-stop or the fault and what followed are in the file). The loop thread
-only puts frames and events on a queue (:meth:`RecordingFeed.tick`, never blocking); the
-feed's own thread starts and stops runs (file creation, the final summary) and hands items
-to the :class:`~hd2ctl.runtime.recorder.Recorder`, whose writer thread serialises them.
-"""
+"""Recordings on disk, for the API: list, download (MCAP), export (CSV)."""
 
 from __future__ import annotations
 
-import logging
-import queue
-import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from hd2ctl.runtime.recorder import Recorder, iter_csv, list_recordings, open_recording
-from hd2ctl.runtime.service import Event
-
-log = logging.getLogger(__name__)
-
-TAIL_S = 1.0  # recorded after leaving RUNNING
+from hd2ctl.runtime.recorder import iter_csv, list_recordings, open_recording
 
 
-class RecordingFeed:
-    def __init__(self, directory: Path, config: Mapping[str, Any]) -> None:
+class RecordingsDir:
+    """The recordings in ``directory``; ``current`` names the one being written, if any."""
+
+    def __init__(self, directory: Path, current: Callable[[], str | None] = lambda: None) -> None:
         self.directory = directory
-        self.recorder = Recorder(directory)
-        self._config = dict(config)
-        self._queue: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._main, name="hd2ctl-recording", daemon=True)
-        self._thread.start()
-        self.dropped_before_start = 0
+        self._current = current
 
-    # --- the loop's side (TickSink): never blocks -----------------------------------------
-    def tick(self, frame: dict[str, Any]) -> None:
-        self._queue.put(("tick", frame))
-
-    def event(self, event: Event) -> None:
-        self._queue.put(("event", {"t": event.t, "kind": event.kind, **event.detail}))
-
-    # --- the feed's thread ------------------------------------------------------------------
-    def _main(self) -> None:
-        rec = self.recorder
-        recording = False
-        left_running_at: float | None = None
-        while True:
-            item = self._queue.get()
-            if item is None:
-                break
-            kind, data = item
-            try:
-                if kind == "tick":
-                    t = float(data["t"])
-                    running = data["state"] == "RUNNING"
-                    if running and not recording:
-                        info = rec.start_run(self._config, t_ns=int(t * 1e9))
-                        recording, left_running_at = True, None
-                        log.info("recording %s", info.path)
-                    elif recording and not running:
-                        left_running_at = t if left_running_at is None else left_running_at
-                        if t - left_running_at > TAIL_S:
-                            rec.write_tick(int(t * 1e9), data)
-                            done = rec.stop_run()
-                            recording = False
-                            if done is not None:
-                                log.info("recording %s closed", done.id)
-                            continue
-                    elif running:
-                        left_running_at = None
-                    if recording:
-                        rec.write_tick(int(t * 1e9), data)
-                elif kind == "event" and recording:
-                    rec.write_event(int(float(data["t"]) * 1e9), data)
-            except Exception:  # a recording failure must never stop the service
-                log.exception("recording failed")
-        rec.stop_run()
-
-    def close(self) -> None:
-        """Finish the current run (summary and footer) and stop the thread."""
-        self._queue.put(None)
-        self._thread.join(10)
-
-    # --- the API's side ---------------------------------------------------------------------
     def list(self) -> list[dict[str, Any]]:
-        current = self.recorder.current
+        current = self._current()
         return [
             {
                 "id": r.id,
                 "size_bytes": r.size_bytes,
                 "started_at": r.started_at,
                 "complete": r.complete,
-                "recording": current is not None and current.id == r.id,
+                "recording": r.id == current,
                 "tick_count": r.tick_count,
                 "url": f"/api/recordings/{r.id}",
                 "csv_url": f"/api/recordings/{r.id}?format=csv",

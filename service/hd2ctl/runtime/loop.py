@@ -18,9 +18,11 @@ import asyncio
 import math
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
-import numpy as np
+from hd2ctl.runtime.histogram import LogHistogram
 
 STAGES = ("read", "identify", "control", "write", "publish")
 
@@ -32,9 +34,9 @@ HISTOGRAM_EDGES = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e
 class LoopStats:
     """A snapshot of the loop's timing (seconds).
 
-    lateness: start of the tick minus its deadline, over the sliding window; histogram:
-    cumulative counts since start per edge in HISTOGRAM_EDGES (Prometheus style, le=edge);
-    stages: median and p99 of each stage's duration over the window.
+    All since the start. lateness: start of the tick minus its deadline; histogram:
+    cumulative counts per edge in HISTOGRAM_EDGES (Prometheus style, le=edge); stages: median
+    and p99 of each stage's duration.
     """
 
     period_s: float
@@ -49,7 +51,28 @@ class LoopStats:
     stages: dict[str, dict[str, float]]
     tick_duration_p99: float
 
-    def as_dict(self) -> dict[str, object]:
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], period: float) -> LoopStats:
+        """The inverse of :meth:`as_dict` (an empty dict gives zeros)."""
+        lat = d.get("lateness_s", {})
+        return cls(
+            period_s=float(d.get("period_s", period)),
+            ticks=int(d.get("ticks", 0)),
+            late_ticks=int(d.get("late_ticks", 0)),
+            missed_deadlines=int(d.get("missed_deadlines", 0)),
+            missed_fraction=float(d.get("missed_fraction", 0.0)),
+            lateness_median=float(lat.get("median", 0.0)),
+            lateness_p99=float(lat.get("p99", 0.0)),
+            lateness_max=float(lat.get("max", 0.0)),
+            histogram=tuple(
+                (math.inf if b["le"] is None else float(b["le"]), int(b["count"]))
+                for b in d.get("lateness_histogram", [])
+            ),
+            stages={k: dict(v) for k, v in d.get("stages_s", {}).items()},
+            tick_duration_p99=float(d.get("tick_duration_p99_s", 0.0)),
+        )
+
+    def as_dict(self) -> dict[str, Any]:
         return {
             "period_s": self.period_s,
             "ticks": self.ticks,
@@ -61,7 +84,9 @@ class LoopStats:
                 "p99": self.lateness_p99,
                 "max": self.lateness_max,
             },
-            "lateness_histogram": [{"le": le, "count": c} for le, c in self.histogram],
+            "lateness_histogram": [
+                {"le": None if math.isinf(le) else le, "count": c} for le, c in self.histogram
+            ],
             "stages_s": self.stages,
             "tick_duration_p99_s": self.tick_duration_p99,
         }
@@ -83,7 +108,6 @@ class FixedPeriodLoop:
         self,
         period: float,
         *,
-        window: int = 20_000,
         coarse_margin: float = 2e-3,
         spin_margin: float = 2e-4,
         late_threshold: float | None = None,
@@ -100,11 +124,9 @@ class FixedPeriodLoop:
         self.ticks = 0
         self.late_ticks = 0
         self.missed = 0
-        self._lateness: deque[float] = deque(maxlen=window)
-        self._durations: deque[float] = deque(maxlen=window)
-        self._stages: dict[str, deque[float]] = {s: deque(maxlen=window) for s in STAGES}
-        self._hist = np.zeros(len(HISTOGRAM_EDGES) + 1, dtype=np.int64)
-        self._edges = np.array(HISTOGRAM_EDGES)
+        self._lateness = LogHistogram()
+        self._durations = LogHistogram()
+        self._stages = {s: LogHistogram() for s in STAGES}
         self._tick_start = 0.0
         self.last_lateness = 0.0
         self.last_skipped = 0  # periods skipped before the current tick
@@ -158,9 +180,8 @@ class FixedPeriodLoop:
         self.ticks += 1
         if lateness > self._late:
             self.late_ticks += 1
-        self._lateness.append(lateness)
+        self._lateness.add(lateness)
         self.last_lateness = lateness
-        self._hist[int(np.searchsorted(self._edges, lateness, side="left"))] += 1
         self._tick_start = self._stage_t = start
         self._current = {}
         return lateness
@@ -181,9 +202,9 @@ class FixedPeriodLoop:
         """Close the tick; returns its duration, s."""
         now = time.perf_counter()
         for name, d in self._current.items():
-            self._stages[name].append(d)
+            self._stages[name].add(d)
         duration = now - self._tick_start
-        self._durations.append(duration)
+        self._durations.add(duration)
         return duration
 
     def missed_in_last(self, seconds: float) -> int:
@@ -192,27 +213,24 @@ class FixedPeriodLoop:
         return sum(1 for t in self._recent_missed if t >= horizon)
 
     def stats(self) -> LoopStats:
-        # list() copies a deque atomically under the GIL: safe from another thread
-        lat = np.array(list(self._lateness) or [0.0])
-        dur = np.array(list(self._durations) or [0.0])
-        cum = np.cumsum(self._hist.copy())
-        stages = {}
-        for name, values in self._stages.items():
-            a = np.array(list(values) or [0.0])
-            stages[name] = {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
+        """Since the start; quantiles to within 6 % (runtime/histogram.py). Cheap (~0.1 ms)
+        and safe from another thread (it reads counters only)."""
+        lat = self._lateness
         scheduled = self.ticks + self.missed
+        edges = (*HISTOGRAM_EDGES, math.inf)
         return LoopStats(
             period_s=self.period,
             ticks=self.ticks,
             late_ticks=self.late_ticks,
             missed_deadlines=self.missed,
             missed_fraction=self.missed / scheduled if scheduled else 0.0,
-            lateness_median=float(np.median(lat)),
-            lateness_p99=float(np.percentile(lat, 99)),
-            lateness_max=float(lat.max()),
-            histogram=tuple(
-                (edge, int(c)) for edge, c in zip((*HISTOGRAM_EDGES, math.inf), cum, strict=True)
-            ),
-            stages=stages,
-            tick_duration_p99=float(np.percentile(dur, 99)),
+            lateness_median=lat.quantile(0.5),
+            lateness_p99=lat.quantile(0.99),
+            lateness_max=lat.max,
+            histogram=tuple(zip(edges, lat.cumulative(edges), strict=True)),
+            stages={
+                name: {"median": h.quantile(0.5), "p99": h.quantile(0.99)}
+                for name, h in self._stages.items()
+            },
+            tick_duration_p99=self._durations.quantile(0.99),
         )

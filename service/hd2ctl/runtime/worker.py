@@ -1,0 +1,177 @@
+"""The control process: the ControlService and the recorder, talking to the API process over
+one AF_UNIX datagram socket (runtime/ipc.py).
+
+Started by ``hd2ctl serve`` as ``python -m hd2ctl.runtime.worker --fd N --robot HOST:PORT``
+with the configuration as JSON on stdin. Being a process of its own, the control loop
+shares no GIL with the HTTP server, the WebSocket clients' JSON or the 3D viewer: their load
+cannot delay a tick (docs/benchmarks.md measures it).
+
+Threads here: the control thread (the loop), this main thread (receiving requests; mostly
+blocked in recv), a snapshot thread (10 Hz, light: histogram summaries, no sorting), and the
+recorder's threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import logging
+import signal
+import socket
+import sys
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+from hd2ctl.config import ServiceConfig, parse_address
+from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request
+from hd2ctl.runtime.recording import RecordingFeed
+from hd2ctl.runtime.safety import TransitionRefusedError
+from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
+
+log = logging.getLogger("hd2ctl.worker")
+
+SNAPSHOT_PERIOD_S = 0.1
+
+
+class _FrameSink:
+    """Sends every frame, in the loop thread, without blocking (drops when full)."""
+
+    def __init__(self, sender: DatagramSender) -> None:
+        self._sender = sender
+
+    def tick(self, frame: dict[str, Any]) -> None:
+        self._sender.send({"type": "frame", "frame": frame})
+
+    def event(self, event: Event) -> None:
+        pass  # events travel in the snapshots
+
+
+def _reply(sender: DatagramSender, request_id: int, fut: Future[Any]) -> None:
+    """Send the loop's answer to one request (called in the loop thread: never blocks)."""
+    exc = fut.exception()
+    if exc is None:
+        sender.send({"type": "reply", "id": request_id, "ok": True, "result": fut.result()})
+        return
+    kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
+    if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
+        kind = "error"
+    sender.send({"type": "reply", "id": request_id, "ok": False, "error": str(exc), "kind": kind})
+
+
+def _snapshots(
+    service: ControlService,
+    sender: DatagramSender,
+    feed: RecordingFeed | None,
+    stop: threading.Event,
+) -> None:
+    while not stop.wait(SNAPSHOT_PERIOD_S):
+        events = service.events
+        new = [{"t": e.t, "kind": e.kind, **e.detail} for e in events[-100:]]
+        status = dict(service.status())
+        status["recording_id"] = None if feed is None else feed.current_id
+        status["ipc_dropped"] = sender.dropped
+        sender.send(
+            {
+                "type": "snapshot",
+                "status": status,
+                "link": service.link_stats(),
+                "loop": service.loop_stats().as_dict(),
+                "gains": service.gains(),
+                "reference": service.reference_state(),
+                "events": new,
+            }
+        )
+
+
+def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
+    sender = DatagramSender(sock.dup())
+    service = ControlService(config, robot)
+    service.attach(_FrameSink(sender))
+    feed = None
+    if config.service.record:
+        feed = RecordingFeed(Path(config.service.record_dir), config.public())
+        service.attach(feed)
+    stopping = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        stopping.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)  # Ctrl-C reaches the whole group: stop cleanly
+    service.start()
+    sender.send({"type": "ready", "link_address": service.status().get("link_address")})
+    reporter = threading.Thread(
+        target=_snapshots,
+        args=(service, sender, feed, stopping),
+        name="hd2ctl-snapshots",
+        daemon=True,
+    )
+    reporter.start()
+    sock.settimeout(0.2)
+    try:
+        while not stopping.is_set():
+            try:
+                data = sock.recv(MAX_DATAGRAM)
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+            if not data:
+                break  # the API process closed its end
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                continue
+            if msg.get("type") == "shutdown":
+                break
+            if msg.get("type") != "request":
+                continue
+            request_id = int(msg.get("id", -1))
+            try:
+                request = decode_request(msg["request"])
+            except (ValueError, TypeError, KeyError) as exc:
+                sender.send(
+                    {
+                        "type": "reply",
+                        "id": request_id,
+                        "ok": False,
+                        "error": str(exc),
+                        "kind": "invalid",
+                    }
+                )
+                continue
+            service.submit(request).add_done_callback(functools.partial(_reply, sender, request_id))
+    finally:
+        stopping.set()
+        service.stop()  # zero volts, then close the link
+        if feed is not None:
+            feed.close()
+        log.info("control process stopped")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hd2ctl.runtime.worker")
+    parser.add_argument("--fd", type=int, required=True)
+    parser.add_argument("--robot", required=True)
+    args = parser.parse_args(argv)
+    config = ServiceConfig.model_validate(json.loads(sys.stdin.read()))
+    logging.basicConfig(
+        level=config.service.log_level.upper(),
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+    )
+    sys.setswitchinterval(config.service.switch_interval)
+    sock = socket.socket(fileno=args.fd)
+    t0 = time.monotonic()
+    log.info("control process starting (pid from parent), robot %s", args.robot)
+    code = run_worker(config, parse_address(args.robot), sock)
+    log.info("control process ran %.1f s", time.monotonic() - t0)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
