@@ -1,0 +1,176 @@
+"""What the browser tests share: the Chromium set-up, a Dashboard page wrapper that collects
+console and page errors, and small service helpers (imported by conftest.py and the tests)."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+from websockets.sync.client import connect
+
+from support import ROOT, start_running
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SCREENSHOTS = ROOT / "artifacts" / "screenshots"
+TOKEN = "browser-test-token"
+VIEWPORT = {"width": 1600, "height": 2200}  # tall enough to show every chart at once
+
+
+def reset_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
+    """Leave any state for IDLE with a zero reference (retried: a starved loop may answer
+    503 "did not answer in time")."""
+    t_end = time.monotonic() + 10
+    while True:
+        c.post("/api/estop/reset", headers=headers)
+        c.post("/api/run", json={"action": "stop"}, headers=headers)
+        r = c.put("/api/reference", json={"mode": "constant", "v": 0, "omega": 0}, headers=headers)
+        state = c.get("/api/status").json()["state"]
+        if state == "IDLE" and r.status_code == 200:
+            return
+        if time.monotonic() > t_end:
+            raise AssertionError(f"could not reset the robot to IDLE: {state}, {r.status_code}")
+        time.sleep(0.1)
+
+
+def run_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
+    """POST start until accepted (a fresh link refuses it for a moment)."""
+    start_running(c, headers)
+
+
+def ws_url(base_url: str, rate: int = 50) -> str:
+    return base_url.replace("http://", "ws://") + f"/ws/telemetry?rate={rate}"
+
+
+def read_frames(base_url: str, seconds: float, rate: int = 50) -> list[dict[str, Any]]:
+    """Telemetry frames from /ws/telemetry for ``seconds`` (a reader independent of the page)."""
+    frames: list[dict[str, Any]] = []
+    with connect(ws_url(base_url, rate)) as ws:
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            msg = json.loads(ws.recv(timeout=2.0))
+            if msg["type"] == "frames":
+                frames += msg["frames"]
+    return frames
+
+
+def wait_frame(base_url: str, predicate: Any, timeout: float = 3.0) -> dict[str, Any]:
+    """The first telemetry frame for which ``predicate(frame)`` holds, within ``timeout``."""
+    with connect(ws_url(base_url)) as ws:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            for f in json.loads(ws.recv(timeout=2.0)).get("frames", []):
+                if predicate(f):
+                    return f
+    raise AssertionError(f"no telemetry frame matched within {timeout} s")
+
+
+def _moving_or_fault(f: dict[str, Any]) -> bool:
+    moving = f["state"] == "RUNNING" and max(abs(u) for u in f["u"]) > 0.5
+    return moving or f["state"] == "FAULT"
+
+
+def run_until_moving(
+    c: httpx.Client,
+    base_url: str,
+    start: Any = None,
+    headers: dict[str, str] | None = None,
+    attempts: int = 3,
+) -> int:
+    """Start the robot (``start()``, else POST start) until frames show it driven.
+
+    On a starved machine the service may FAULT right after the start (link LOST, or a
+    deadline-miss storm): that is the service protecting the robot, not what these tests
+    check, so the robot is reset and started again. Returns the attempts it took beyond one.
+    """
+    for attempt in range(attempts):
+        if start is None:
+            run_robot(c, headers)
+        else:
+            start()
+        f = wait_frame(base_url, _moving_or_fault, timeout=5.0)
+        if f["state"] == "RUNNING":
+            return attempt
+        reason = c.get("/api/status").json()["reason"]
+        print(f"\nrun_until_moving: FAULT after start ({reason}); resetting and starting again")
+        c.post("/api/estop/reset", headers=headers)
+    raise AssertionError(f"the robot faulted on each of {attempts} starts")
+
+
+# Chromium logs every HTTP error response of a fetch as a console error ("Failed to load
+# resource: the server responded with a status of 422 ..."). A test that provokes one on
+# purpose allows that status; anything else is a failure.
+_HTTP_STATUS = re.compile(r"Failed to load resource: the server responded with a status of (\d+)")
+
+
+@dataclass
+class Dashboard:
+    """A page on the dashboard, with every console error and page error it produced."""
+
+    page: Any
+    base_url: str
+    errors: list[str] = field(default_factory=list)
+
+    def eval(self, script: str, arg: Any = None) -> Any:
+        return self.page.evaluate(script, arg)
+
+    def wait_for(self, script: str, timeout: float = 10.0, arg: Any = None) -> Any:
+        """Poll a page expression until it is truthy; its value."""
+        t_end = time.monotonic() + timeout
+        value = None
+        while time.monotonic() < t_end:
+            value = self.page.evaluate(script, arg)
+            if value:
+                return value
+            self.page.wait_for_timeout(100)
+        raise AssertionError(f"{script} stayed falsy for {timeout} s (last {value!r})")
+
+    def text(self, selector: str) -> str:
+        return str(self.page.text_content(selector) or "")
+
+    def screenshot(self, name: str, *, full_page: bool = True) -> Path:
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        path = SCREENSHOTS / f"{name}.png"
+        self.page.screenshot(path=str(path), full_page=full_page)
+        return path
+
+    def assert_clean(self, *, allow_status: tuple[int, ...] = ()) -> None:
+        """No console error and no page error, but HTTP errors of the allowed statuses."""
+        bad = []
+        for e in self.errors:
+            m = _HTTP_STATUS.search(e)
+            if m and int(m.group(1)) in allow_status:
+                continue
+            bad.append(e)
+        assert not bad, "console or page errors:\n" + "\n".join(bad)
+
+
+def open_dashboard(browser: Any, base_url: str, **context: Any) -> Dashboard:
+    ctx = browser.new_context(viewport=VIEWPORT, **context)
+    page = ctx.new_page()
+    dash = Dashboard(page, base_url)
+
+    def on_console(msg: Any) -> None:
+        if msg.type == "error":
+            dash.errors.append(f"console.error: {msg.text} ({json.dumps(msg.location)})")
+
+    page.on("console", on_console)
+    page.on("pageerror", lambda exc: dash.errors.append(f"page error: {exc}"))
+    page.goto(base_url + "/")
+    # live: the hello arrived and the first frames are in the store
+    dash.wait_for("() => window.__hd2 && __hd2.store.length > 5", timeout=15)
+    return dash

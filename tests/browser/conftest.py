@@ -1,0 +1,99 @@
+"""Fixtures of the browser tests: the real service as a subprocess on free ports
+(tests/support.py) and Debian's Chromium, headless, driven by Playwright's Python package.
+
+Two services per session: ``dash_service`` (no token, no recording, no viewer) for most
+dashboard tests, and ``secured_service`` (a bearer token, recording on, the 3D viewer on a free
+port) for the token, recording and viewer tests. Every page gets a screenshot in
+artifacts/screenshots/ (gitignored) when its test ends.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx
+import pytest
+from browser_helpers import CHROMIUM, CHROMIUM_ARGS, TOKEN, Dashboard, open_dashboard, reset_robot
+
+from support import Service, free_port, service
+
+
+@pytest.fixture(scope="session")
+def dash_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    with service(tmp_path_factory.mktemp("dash"), "--no-record", "--log-level", "warning") as svc:
+        _wait_link_ok(svc)
+        yield svc
+
+
+@pytest.fixture(scope="session")
+def secured_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    with service(
+        tmp_path_factory.mktemp("secured"),
+        "--viewer-port",
+        str(free_port()),
+        "--log-level",
+        "warning",
+        env={"HD2CTL_TOKEN": TOKEN},
+    ) as svc:
+        _wait_link_ok(svc)
+        yield svc
+
+
+def _wait_link_ok(svc: Service) -> None:
+    with svc.client() as c:
+        svc.wait_until(
+            lambda: (s := c.get("/api/status").json())["link_state"] == "ok" and s["samples"] > 0,
+            timeout=20,
+        )
+
+
+@pytest.fixture
+def api(dash_service: Service) -> Iterator[httpx.Client]:
+    """A client of the dashboard service, the robot IDLE and the reference zero."""
+    with dash_service.client() as c:
+        reset_robot(c)
+        yield c
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium chromium-driver")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def dashboard(
+    browser: Any, dash_service: Service, request: pytest.FixtureRequest
+) -> Iterator[Dashboard]:
+    dash = open_dashboard(browser, dash_service.url)
+    yield dash
+    _finish(dash, request)
+
+
+@pytest.fixture
+def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable[..., Dashboard]]:
+    """Open a dashboard on any service (each closed, after a screenshot, at the end)."""
+    opened: list[Dashboard] = []
+
+    def _open(base_url: str, **context: Any) -> Dashboard:
+        dash = open_dashboard(browser, base_url, **context)
+        opened.append(dash)
+        return dash
+
+    yield _open
+    for dash in opened:
+        _finish(dash, request)
+
+
+def _finish(dash: Dashboard, request: pytest.FixtureRequest) -> None:
+    try:
+        dash.screenshot(request.node.name)
+    finally:
+        dash.page.context.close()

@@ -1,0 +1,441 @@
+// The dashboard: telemetry in, charts out, forms to the REST API (docs/dashboard.md).
+//
+// Data path: WebSocket message -> FrameDecoder -> ColumnStore (typed-array rings) and a
+// "dirty" flag; one requestAnimationFrame loop redraws every chart from the store at most
+// once per frame, and only when new data came in (and the view is not paused).
+
+import { api, get, post, put, ApiError, getToken, setToken, onUnauthorized } from "./api.js";
+import { ChartSet } from "./charts.js";
+import { COLUMNS, FrameDecoder } from "./frames.js";
+import { clearErrors, formatMatrix, matrix, number, ParseError, points, showDetail, showError } from "./forms.js";
+import { PagePerf } from "./perf.js";
+import { ColumnStore } from "./ring.js";
+import { TelemetryClient } from "./telemetry.js";
+import { XYPlot } from "./xyplot.js";
+
+const RATE_HZ = 50;
+const CAPACITY = 4096; // rows: 60 s at 50 Hz (3000) with room to spare
+
+const $ = (sel) => document.querySelector(sel);
+
+// --- data -----------------------------------------------------------------------------------
+const store = new ColumnStore(COLUMNS, CAPACITY);
+const decoder = new FrameDecoder();
+const perf = new PagePerf();
+const charts = new ChartSet($("#charts"), store);
+const xy = new XYPlot($("#chart-xy"), store);
+let dirty = false;
+let lastFrame = null;
+charts.onShow = () => { dirty = true; }; // a chart scrolled into view: draw it now
+
+function ingest(frames) {
+  const tcol = 0;
+  for (const f of frames) {
+    if (store.length && f.t < store.last(tcol)) { // time went back: the service restarted
+      store.clear();
+      decoder.seen.fill(0);
+    }
+    store.push(decoder.decode(f));
+    lastFrame = f;
+  }
+  dirty = true;
+}
+
+const telemetry = new TelemetryClient({
+  rate: RATE_HZ,
+  onFrames: ingest,
+  stats: perf.ingest,
+  onHello: () => refreshAll(),
+  onState: (state, delay) => {
+    const b = $("#conn-badge");
+    b.dataset.conn = state;
+    b.textContent = state === "open" ? "live"
+      : state === "connecting" ? "connecting…"
+        : `disconnected, retry in ${(delay / 1000).toFixed(1)} s`;
+  },
+});
+
+// --- one redraw loop ------------------------------------------------------------------------
+function redraw() {
+  if (!dirty || charts.paused) return;
+  dirty = false;
+  const t0 = performance.now();
+  perf.chartsDrawn = charts.redraw();
+  xy.draw(store.since(0, store.last(0) - charts.windowS));
+  updateFrameBadges();
+  perf.redraw.add(performance.now() - t0);
+}
+
+let resizeDue = false;
+function loop() {
+  if (resizeDue) {
+    resizeDue = false;
+    charts.resize();
+    xy.resize();
+  }
+  redraw();
+  requestAnimationFrame(loop);
+}
+
+new ResizeObserver(() => { resizeDue = true; }).observe($("#charts"));
+
+// --- badges ---------------------------------------------------------------------------------
+let shownState = "";
+function setStateBadge(state) {
+  if (state === shownState) return;
+  shownState = state;
+  const b = $("#state-badge");
+  b.dataset.state = state;
+  b.textContent = state || "state …";
+}
+
+let shownLink = "";
+function updateFrameBadges() {
+  const f = lastFrame;
+  if (!f) return;
+  setStateBadge(f.state);
+  const link = f.link || {};
+  const rtt = link.rtt_s == null ? "–" : `${(link.rtt_s * 1e3).toFixed(1)} ms`;
+  const text = `link ${link.state || "?"} · RTT ${rtt}`;
+  if (text !== shownLink) {
+    shownLink = text;
+    const b = $("#link-badge");
+    b.dataset.link = String(link.state || "").toLowerCase();
+    b.textContent = text;
+  }
+  const c = $("#controller-badge");
+  if (c.textContent !== f.controller) c.textContent = f.controller;
+}
+
+async function pollStatus() {
+  try {
+    const s = await get("/api/status");
+    setStateBadge(s.state);
+    $("#state-reason").textContent = s.reason ? `(${s.reason})` : "";
+    if (!telemetry.ws) {
+      const b = $("#link-badge");
+      b.dataset.link = String(s.link_state || "").toLowerCase();
+      b.textContent = `link ${s.link_state}`;
+    }
+    $("#controller-badge").textContent = s.controller;
+    const v = $("#viewer-link");
+    if (s.viewer_url) {
+      const port = new URL(s.viewer_url).port;
+      v.href = `${location.protocol}//${location.hostname}:${port}/`;
+      v.hidden = false;
+    } else {
+      v.hidden = true;
+    }
+  } catch {
+    // the connection badge already says the service is away
+  }
+}
+
+// --- messages -------------------------------------------------------------------------------
+let toastTimer = null;
+function toast(text, kind = "info") {
+  const t = $("#toast");
+  t.textContent = text;
+  t.dataset.kind = kind;
+  t.classList.add("shown");
+  clearTimeout(toastTimer);
+  toastTimer = setTimeout(() => t.classList.remove("shown"), kind === "error" ? 8000 : 3000);
+}
+
+/** Run an API call for a button or form; errors become a message (and field errors). */
+async function act(label, fn, form) {
+  if (form) clearErrors(form);
+  try {
+    const r = await fn();
+    toast(`${label}: done`);
+    pollStatus();
+    return r;
+  } catch (err) {
+    if (err instanceof ParseError && form) {
+      showError(form, err.loc, err.message);
+      toast(`${label}: fix the marked field`, "error");
+    } else if (err instanceof ApiError && err.status === 422 && err.detail && form) {
+      showDetail(form, err.detail, form.rewriteLoc);
+      toast(`${label}: rejected (see the marked field)`, "error");
+    } else if (err instanceof ApiError && err.status === 401) {
+      toast(`${label}: a token is needed`, "error");
+    } else {
+      if (form) showError(form, null, err.message);
+      toast(`${label}: ${err.message}`, "error");
+    }
+    return undefined;
+  }
+}
+
+// --- run control ----------------------------------------------------------------------------
+async function estop() {
+  try {
+    await post("/api/estop");
+    toast("E-STOP sent: zero volts", "error");
+  } catch (err) {
+    toast(`E-STOP FAILED: ${err.message}`, "error");
+  }
+  pollStatus();
+}
+
+$("#estop").addEventListener("click", estop);
+document.addEventListener("keydown", (e) => {
+  if (e.key === "Escape") estop();
+});
+$("#btn-start").addEventListener("click", () => act("start", () => post("/api/run", { action: "start" })));
+$("#btn-stop").addEventListener("click", () => act("stop", () => post("/api/run", { action: "stop" })));
+$("#btn-reset").addEventListener("click", () => act("reset", () => post("/api/estop/reset")));
+$("#btn-reset-identifier").addEventListener("click",
+  () => act("reset identifier", () => post("/api/run", { action: "reset_identifier" })));
+
+// --- view controls --------------------------------------------------------------------------
+$("#window-select").addEventListener("change", (e) => {
+  charts.windowS = Number(e.target.value);
+  dirty = true;
+  if (charts.paused) pauseView(charts.frozenEnd ?? store.last(0)); // ending where it froze
+});
+
+function pauseView(tEnd = store.last(0)) {
+  if (store.length === 0) { // nothing to freeze yet: just stop drawing
+    charts.paused = true;
+    return;
+  }
+  xy.pause(store.between(0, tEnd - charts.windowS, tEnd));
+  charts.freeze(tEnd);
+}
+
+$("#btn-pause").addEventListener("click", (e) => {
+  const b = e.currentTarget;
+  if (charts.paused) {
+    charts.resume();
+    xy.resume();
+    dirty = true;
+    b.textContent = "Pause";
+    b.setAttribute("aria-pressed", "false");
+  } else {
+    pauseView();
+    b.textContent = "Resume";
+    b.setAttribute("aria-pressed", "true");
+  }
+});
+
+// --- reference editor -----------------------------------------------------------------------
+const refForm = $("#reference-form");
+let pointLines = [];
+
+function refMode() {
+  return refForm.querySelector("input[name=mode]:checked").value;
+}
+
+function showRefMode() {
+  const mode = refMode();
+  for (const fs of refForm.querySelectorAll("fieldset[data-mode]")) fs.hidden = fs.dataset.mode !== mode;
+}
+for (const r of refForm.querySelectorAll("input[name=mode]")) r.addEventListener("change", showRefMode);
+
+// points[i][j] errors name the textarea, with the textarea's line number
+refForm.rewriteLoc = (path, msg) => {
+  if (path[0] === "points" && path.length > 1) {
+    const i = Number(path[1]);
+    const line = pointLines[i] ?? i + 1;
+    const what = ["t", "v", "ω"][Number(path[2])] || "";
+    return ["points", `line ${line}${what ? ` (${what})` : ""}: ${msg}`];
+  }
+  return null;
+};
+
+function referenceBody() {
+  const mode = refMode();
+  const f = refForm.elements;
+  if (mode === "constant") return { mode, v: number(f.v), omega: number(f.omega) };
+  if (mode === "profile") return { mode, profile: f.profile.value };
+  const { points: pts, lines } = points(f.points);
+  pointLines = lines;
+  return { mode, points: pts };
+}
+
+function showReference(r) {
+  const f = refForm.elements;
+  let text = `in force: ${r.mode}`;
+  if (r.mode === "constant") text += ` v = ${r.v} m/s, ω = ${r.omega} rad/s`;
+  if (r.mode === "profile") text += ` "${r.profile}"`;
+  if (r.mode === "piecewise_linear") text += `, ${r.points.length} points`;
+  if (r.limits) text += ` (limits |v| ≤ ${r.limits.v_max}, |ω| ≤ ${r.limits.omega_max})`;
+  $("#reference-current").textContent = text;
+  return f;
+}
+
+refForm.addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const r = await act("reference", () => put("/api/reference", referenceBody()), refForm);
+  if (r) showReference(r);
+});
+
+async function loadProfiles() {
+  // the schema lists the profiles: ReferenceIn.profile's description "one of ['a', 'b']"
+  let names = [];
+  try {
+    const spec = await get("/openapi.json");
+    const desc = spec.components.schemas.ReferenceIn.properties.profile.description || "";
+    names = [...desc.matchAll(/'([^']+)'/g)].map((m) => m[1]);
+  } catch {
+    // leave the list empty; the API's 422 then says what it accepts
+  }
+  const sel = refForm.elements.profile;
+  sel.replaceChildren(...names.map((n) => new Option(n, n)));
+}
+
+async function loadReference() {
+  try {
+    const r = await get("/api/reference");
+    const f = refForm.elements;
+    refForm.querySelector(`input[name=mode][value="${r.mode}"]`).checked = true;
+    f.v.value = r.v;
+    f.omega.value = r.omega;
+    if (r.profile) f.profile.value = r.profile;
+    if (r.points && r.points.length) f.points.value = r.points.map((p) => p.join(" ")).join("\n");
+    showRefMode();
+    showReference(r);
+  } catch {
+    // shown again on the next hello
+  }
+}
+
+// --- gains ----------------------------------------------------------------------------------
+for (const form of document.querySelectorAll("form.gains")) {
+  const group = form.dataset.group;
+  if (group !== "controller" && group !== "delay") {
+    for (const el of form.querySelectorAll("[name]")) el.dataset.loc = `${group}.${el.name}`;
+  }
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const r = await act(group.replace("_", " "), () => put("/api/gains", gainsBody(form)), form);
+    if (r) showGains(r);
+  });
+}
+
+function gainsBody(form) {
+  const group = form.dataset.group;
+  const f = form.elements;
+  if (group === "controller") return { controller: f.controller.value };
+  if (group === "delay") return { delay: number(f.delay) };
+  const body = {};
+  for (const el of form.querySelectorAll("input[name]")) {
+    body[el.name] = el.dataset.kind === "matrix" ? matrix(el) : number(el);
+  }
+  return { [group]: body };
+}
+
+function showGains(g) {
+  for (const form of document.querySelectorAll("form.gains")) {
+    const group = form.dataset.group;
+    const f = form.elements;
+    if (group === "controller") f.controller.value = g.controller;
+    else if (group === "delay") f.delay.value = g.delay;
+    else {
+      for (const el of form.querySelectorAll("input[name]")) {
+        const v = g[group] && g[group][el.name];
+        if (v !== undefined) el.value = el.dataset.kind === "matrix" ? formatMatrix(v) : v;
+      }
+    }
+  }
+  $("#controller-badge").textContent = g.controller;
+}
+
+async function loadGains() {
+  try {
+    showGains(await get("/api/gains"));
+  } catch {
+    // shown again on the next hello
+  }
+}
+
+// --- recordings -----------------------------------------------------------------------------
+let recordings = [];
+function showRecording() {
+  const id = $("#recording-select").value;
+  const rec = recordings.find((r) => r.id === id);
+  const mcap = $("#dl-mcap");
+  const csv = $("#dl-csv");
+  mcap.hidden = csv.hidden = !rec;
+  if (!rec) return;
+  const base = `/api/recordings/${encodeURIComponent(rec.id)}`;
+  mcap.href = base;
+  csv.href = `${base}?format=csv`;
+  const parts = [];
+  if (rec.started_at) parts.push(`started ${rec.started_at}`);
+  if (rec.size_bytes != null) parts.push(`${(rec.size_bytes / 1e6).toFixed(2)} MB`);
+  if (rec.complete === false) parts.push("in progress");
+  $("#recording-info").textContent = parts.join(", ");
+}
+
+async function loadRecordings() {
+  try {
+    recordings = await get("/api/recordings");
+  } catch (err) {
+    recordings = [];
+    $("#recording-info").textContent = `could not list: ${err.message}`;
+  }
+  const sel = $("#recording-select");
+  if (!Array.isArray(recordings) || recordings.length === 0) {
+    recordings = [];
+    sel.replaceChildren(new Option("no recordings yet", ""));
+    sel.disabled = true;
+    $("#recording-info").textContent = "Nothing recorded yet (recording off, or no run).";
+    showRecording();
+    return;
+  }
+  const sorted = [...recordings].sort((a, b) => String(a.id).localeCompare(String(b.id)));
+  sel.replaceChildren(...sorted.reverse().map((r, i) => new Option(i === 0 ? `${r.id} (latest)` : r.id, r.id)));
+  sel.disabled = false;
+  sel.value = sorted[0].id; // the newest
+  showRecording();
+}
+$("#recording-select").addEventListener("change", showRecording);
+$("#btn-recordings").addEventListener("click", loadRecordings);
+
+// --- token ----------------------------------------------------------------------------------
+function showTokenCard() {
+  $("#token-card").hidden = false;
+}
+onUnauthorized.add(showTokenCard);
+if (getToken()) showTokenCard();
+$("#token-form").addEventListener("submit", (e) => {
+  e.preventDefault();
+  setToken($("#token-input").value.trim());
+  $("#token-input").value = "";
+  toast(getToken() ? "token saved for this tab" : "token cleared");
+});
+$("#token-clear").addEventListener("click", () => {
+  setToken("");
+  toast("token forgotten");
+});
+
+// --- start ----------------------------------------------------------------------------------
+function refreshAll() {
+  pollStatus();
+  loadReference();
+  loadGains();
+  loadRecordings();
+}
+
+function showPerf() {
+  const s = perf.summary();
+  const r = s.redraw;
+  $("#perf-line").textContent = r.n
+    ? `redraw ${r.median.toFixed(2)} ms median, ${r.p95.toFixed(2)} ms p95 over ${r.n} frames; ` +
+      `${store.length} rows held, ${telemetry.dropped} frames dropped by the server`
+    : "waiting for telemetry";
+}
+
+loadProfiles().then(loadReference);
+loadGains();
+loadRecordings();
+pollStatus();
+setInterval(pollStatus, 500);
+setInterval(showPerf, 2000);
+telemetry.start();
+requestAnimationFrame(loop);
+
+// for the browser tests and the console
+window.__hd2 = { store, charts: charts.charts, chartSet: charts, xy, perf, telemetry, api };
