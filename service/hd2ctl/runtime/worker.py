@@ -17,6 +17,7 @@ import argparse
 import functools
 import json
 import logging
+import os
 import signal
 import socket
 import sys
@@ -74,6 +75,7 @@ def _snapshots(
         status = dict(service.status())
         status["recording_id"] = None if feed is None else feed.current_id
         status["ipc_dropped"] = sender.dropped
+        status["control_pid"] = os.getpid()
         sender.send(
             {
                 "type": "snapshot",

@@ -1,0 +1,157 @@
+"""Benchmark of the live service (a script, not a test): lateness, missed deadlines,
+per-stage timings and CPU use of the control loop, at T = 3 ms and 1 ms, without and with
+10 WebSocket clients taking every tick.
+
+    python tests/bench/bench_service.py [--seconds 60] [--periods 0.003 0.001] [--clients 10]
+
+Each case starts `hd2ctl serve` (embedded emulator, recording on) afresh, starts a run on the
+figure-eight profile, waits 2 s, then measures for --seconds: the loop figures are the
+service's own (GET /api/loop, since start, so the 2 s settling is included); CPU is read
+from /proc for the control process, the API process and the emulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import websockets
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from support import service, start_running
+
+CLK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK
+
+
+def children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out += [int(p) for p in text]
+    return out
+
+
+def machine() -> str:
+    model = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in Path("/proc/cpuinfo").read_text().splitlines()
+            if ln.startswith("model name")
+        ),
+        platform.processor(),
+    )
+    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def clients_thread(url: str, n: int, stop: threading.Event, counts: list[int]) -> threading.Thread:
+    async def one(i: int) -> None:
+        async with websockets.connect(
+            url.replace("http", "ws") + "/ws/telemetry?rate=0", max_size=None
+        ) as ws:
+            while not stop.is_set():
+                msg = json.loads(await ws.recv())
+                counts[i] += len(msg.get("frames", []))
+
+    async def all_() -> None:
+        await asyncio.gather(*(one(i) for i in range(n)), return_exceptions=True)
+
+    th = threading.Thread(target=lambda: asyncio.run(all_()), daemon=True)
+    th.start()
+    return th
+
+
+def run_case(period: float, n_clients: int, seconds: float) -> dict[str, object]:
+    with tempfile.TemporaryDirectory() as tmp, service(Path(tmp), "--period", str(period)) as svc:
+        c = httpx.Client(base_url=svc.url, timeout=5)
+        start_running(c)
+        c.put("/api/reference", json={"mode": "profile", "profile": "figure_eight"})
+        pids = {"api": svc.proc.pid}
+        status = svc.wait_until(
+            lambda: c.get("/api/status").json().get("control_pid") and c.get("/api/status").json()
+        )
+        pids["control"] = int(status["control_pid"])
+        kids = [p for p in children(svc.proc.pid) if p != pids["control"]]
+        if kids:
+            pids["emulator"] = kids[0]
+        stop = threading.Event()
+        counts = [0] * n_clients
+        th = clients_thread(svc.url, n_clients, stop, counts) if n_clients else None
+        time.sleep(2.0)
+        cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        wall = time.monotonic() - t0
+        cpu = {k: (cpu_seconds(p) - cpu0[k]) / wall for k, p in pids.items()}
+        loop = c.get("/api/loop").json()
+        st = c.get("/api/status").json()
+        stop.set()
+        if th is not None:
+            th.join(3)
+        return {
+            "period_s": period,
+            "clients": n_clients,
+            "state": st["state"],
+            "frames_per_client_per_s": (sum(counts) / n_clients / (wall + 2)) if n_clients else 0,
+            "loop": loop,
+            "cpu": cpu,
+            "samples": st["samples"],
+            "predicted_samples": st["predicted_samples"],
+            "ticks_without_sample": st["ticks_without_sample"],
+            "ipc_dropped": st.get("ipc_dropped"),
+        }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--periods", type=float, nargs="+", default=[0.003, 0.001])
+    ap.add_argument("--clients", type=int, default=10)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    print(f"machine: {machine()}; load average before: {os.getloadavg()}")
+    results = []
+    for period in args.periods:
+        for n in (0, args.clients):
+            r = run_case(period, n, args.seconds)
+            results.append(r)
+            lp = r["loop"]
+            lat = lp["lateness_s"]  # type: ignore[index]
+            stages = lp["stages_s"]  # type: ignore[index]
+            cpu = r["cpu"]
+            print(
+                f"T={period * 1e3:.0f} ms clients={n:2d} state={r['state']}: ticks={lp['ticks']}"
+                f" lateness median={lat['median'] * 1e6:.0f} us p99={lat['p99'] * 1e6:.0f} us"
+                f" max={lat['max'] * 1e3:.1f} ms missed={lp['missed_fraction'] * 100:.3f} %"
+                f" | CPU control={cpu['control'] * 100:.0f} % api={cpu['api'] * 100:.0f} %"  # type: ignore[index]
+                f" emulator={cpu.get('emulator', 0) * 100:.0f} %"  # type: ignore[union-attr]
+                f" | frames/client/s={r['frames_per_client_per_s']:.0f}"
+                f" ipc_dropped={r['ipc_dropped']}",
+                flush=True,
+            )
+            print(
+                "    stages median/p99 us: "
+                + ", ".join(
+                    f"{k} {v['median'] * 1e6:.0f}/{v['p99'] * 1e6:.0f}" for k, v in stages.items()
+                )
+            )
+    print(f"load average after: {os.getloadavg()}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
