@@ -14,7 +14,7 @@ import msgspec
 import pytest
 import viser
 import zstandard
-from browser_helpers import TOKEN, reset_robot, run_robot
+from browser_helpers import SCREENSHOTS, TOKEN, reset_robot, run_robot
 from websockets.sync.client import connect
 
 from hd2ctl.runtime.telemetry import TelemetryHub
@@ -147,3 +147,21 @@ def test_pose_of_rejects_missing_and_non_finite_values() -> None:
     assert pose_of([1.0, 2.0]) is None
     p = pose_of([1.0, 2.0, 3.0, 4.0])
     assert p is not None and (p.x, p.y, p.theta) == (1.0, 2.0, 3.0)
+
+
+def test_viewer_client_renders_the_scene_in_chromium(
+    browser: Any, secured_service: Service
+) -> None:
+    """viser's own client loads in Chromium (software WebGL) without page errors; screenshot."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        page.goto(viewer_url(secured_service) + "/")
+        page.locator("canvas").first.wait_for(state="visible", timeout=15_000)
+        page.wait_for_timeout(4000)  # the client fades the scene in
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENSHOTS / "viewer.png"))
+    finally:
+        page.close()
+    assert not errors, errors

@@ -191,10 +191,17 @@ class Viewer:
     def _build_scene(self, half_track: float) -> None:
         s = self.server
         s.scene.set_up_direction("+z")
-        s.initial_camera.position = (-2.5, -3.5, 2.8)
+        s.initial_camera.position = (-1.6, -2.4, 1.8)
         s.initial_camera.look_at = (0.0, 0.0, 0.0)
         s.scene.add_grid(
-            "/grid", width=20.0, height=20.0, plane="xy", cell_size=0.25, section_size=1.0
+            "/grid",
+            width=20.0,
+            height=20.0,
+            plane="xy",
+            cell_size=0.25,
+            section_size=1.0,
+            cell_color=(215, 215, 215),
+            section_color=(140, 140, 140),
         )
         self._robot = _add_tank(s, "/robot", REAL_RGB, half_track)
         self._ghost = _add_tank(s, "/ghost", IDENT_RGB, half_track, opacity=0.35)
