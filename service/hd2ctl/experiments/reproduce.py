@@ -44,6 +44,7 @@ from hd2ctl.experiments.metrics import (
     tracking_rmse,
 )
 from hd2ctl.experiments.scenarios import paper_scenarios
+from hd2ctl.experiments.sweep import sweep_figure, sweep_row, sweep_scenarios, sweep_table
 from hd2ctl.robot.plant import PlantParams
 from hd2ctl.types import STATE_NAMES, STATE_UNITS
 
@@ -289,11 +290,15 @@ def machine_info() -> dict[str, Any]:
     }
 
 
+SWEEP: Final = "delay_sweep"  # the name --only knows the sweep by
+
+
 def select_scenarios(plant: PlantParams, seed: int, only: Sequence[str] = ()) -> list[Scenario]:
-    """The paper's scenarios on ``plant``, or those named in ``only`` (ValueError if unknown)."""
+    """The paper's scenarios on ``plant``, or those named in ``only`` (ValueError if unknown;
+    ``delay_sweep`` names the sweep, run separately)."""
     scenarios = paper_scenarios(plant, seed)
     by_name = {sc.name: sc for sc in scenarios}
-    unknown = [name for name in only if name not in by_name]
+    unknown = [name for name in only if name not in by_name and name != SWEEP]
     if unknown:
         raise ValueError(f"unknown scenario {unknown[0]!r} (known: {', '.join(by_name)})")
     if not only:
@@ -308,6 +313,7 @@ def reproduce(
     seed: int = 0,
     only: Sequence[str] = (),
     figures: bool = True,
+    sweep: bool = True,
     jobs: int = 2,
     progress: TextIO | None = sys.stderr,
     command: str = "",
@@ -319,14 +325,24 @@ def reproduce(
     """
     plant = plant or PlantParams()
     scenarios = select_scenarios(plant, seed, only)
+    with_sweep = sweep and (not only or SWEEP in only)
+    sweep_list = sweep_scenarios(plant, seed) if with_sweep else []
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures" if figures else None
     if fig_dir is not None:
         fig_dir.mkdir(exist_ok=True)
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
-    runs = run_scenarios(scenarios, jobs=jobs, figures_dir=fig_dir, progress=progress)
+    runs = (
+        run_scenarios(scenarios, jobs=jobs, figures_dir=fig_dir, progress=progress)
+        if scenarios
+        else []
+    )
+    sweep_runs = run_scenarios(sweep_list, jobs=jobs, progress=progress) if sweep_list else []
+    sweep_rows = [sweep_row(r.scenario, r.trace) for r in sweep_runs]
     figure_files = [name for run in runs for name in run.figures]
+    if fig_dir is not None and sweep_rows:
+        figure_files.append(sweep_figure(sweep_rows, fig_dir / "delay_sweep.png").name)
     if fig_dir is not None:
         from hd2ctl.experiments.figures import comparison_figure
 
@@ -338,7 +354,7 @@ def reproduce(
             )
             figure_files.append(path.name)
     wall = time.perf_counter() - t0
-    sim_seconds = sum(sc.duration for sc in scenarios)
+    sim_seconds = sum(sc.duration for sc in (*scenarios, *sweep_list))
     record: dict[str, Any] = {
         "version": hd2ctl.__version__,
         "command": command,
@@ -349,7 +365,7 @@ def reproduce(
         "machine": machine_info(),
         "wall_time_s": wall,
         "simulated_s": sim_seconds,
-        "ticks": sum(len(run.trace.t) for run in runs),
+        "ticks": sum(len(run.trace.t) for run in (*runs, *sweep_runs)),
         "speed": sim_seconds / wall,
         "scenarios": {
             run.scenario.name: {
@@ -360,6 +376,8 @@ def reproduce(
         },
         "figures": sorted(figure_files),
     }
+    if sweep_rows:
+        record["delay_sweep"] = sweep_rows
     (out / "results.json").write_text(
         json.dumps(record, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )
@@ -513,6 +531,15 @@ def render_markdown(record: Mapping[str, Any]) -> str:
             "## Comparison on the same references and seed",
             "",
             comparison_table(sc["comparison_inverse_optimal"], sc["comparison_super_twisting"]),
+            "",
+        ]
+    if record.get("delay_sweep"):
+        parts += [
+            "## Delay and loss sweep (T = 3 ms)",
+            "",
+            "Tracking RMSE after the transient; schemes as in docs/results.md.",
+            "",
+            sweep_table(record["delay_sweep"]),
             "",
         ]
     parts += ["## Scenarios", ""]

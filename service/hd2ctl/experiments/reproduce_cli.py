@@ -46,9 +46,12 @@ def add_reproduce_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME",
-        help="run only this scenario (repeatable)",
+        help="run only this scenario (repeatable); delay_sweep names the sweep",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--no-sweep", action="store_true", help="skip the delay and loss sweep (36 short runs)"
+    )
     p.add_argument(
         "--jobs",
         type=int,
@@ -91,6 +94,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         seed=args.seed,
         only=args.only,
         figures=not args.no_figures,
+        sweep=not args.no_sweep,
         jobs=args.jobs,
         progress=sys.stderr,
         command=" ".join(["hd2ctl", *map(shlex.quote, sys.argv[1:])]),

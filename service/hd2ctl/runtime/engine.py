@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
+from hd2ctl.runtime.delay import DelayEstimator
 from hd2ctl.types import N_STATES, Command, Controller, FloatArray, Measurement, Reference
 
 
@@ -67,6 +68,7 @@ class TickOutput:
     state (None when nothing arrived this tick); xhat_sample: the identifier's prediction
     of that sample; ident_error: e = sample - xhat_sample (NaN when not available);
     horizon: commands rolled over (the measured delay in ticks when compensating);
+    delay_ticks: the estimated loop delay l in ticks (runtime/delay.py);
     command: the voltages sent; fault: a reason when the tick hit a numeric fault.
     """
 
@@ -77,6 +79,7 @@ class TickOutput:
     trained: int
     missing: int
     horizon: int
+    delay_ticks: int
     command: Command
     seq: int
     controller: str
@@ -115,6 +118,7 @@ class ControlEngine:
         *,
         aligned: bool = True,
         compensate: bool = False,
+        auto_delay: bool = True,
         max_horizon: int = 64,
     ) -> None:
         if active not in controllers:
@@ -124,6 +128,8 @@ class ControlEngine:
         self.model = model
         self.aligned = aligned
         self.compensate = compensate
+        self.auto_delay = auto_delay  # the paper scheme's l follows the measured delay
+        self.delay = DelayEstimator()
         self.max_horizon = max_horizon
         self._active = active
         self._u_last = np.zeros(2)
@@ -160,6 +166,8 @@ class ControlEngine:
     # --- the two ways of taking samples in ----------------------------------------------
     def _take_paper(self, samples: Sequence[Measurement]) -> _Taken:
         newest = max(samples, key=lambda s: s.seq) if samples else None
+        if newest is not None and newest.applied_command_seq >= 0:
+            self._last_applied = max(self._last_applied, newest.applied_command_seq)
         xhat = self._xhat_next if self._xhat_next is not None else _NAN
         obs = self.identifier.observe(None if newest is None else newest.x)
         return _Taken(obs.x_used, xhat, obs.error, int(obs.trained), int(newest is None))
@@ -239,6 +247,11 @@ class ControlEngine:
         else:
             taken = self._take_paper(samples)
             x_used = taken.x_used
+        if samples and self._last_applied >= 0:  # eq. 24: the loop delay l, in ticks
+            in_flight = sum(1 for s, _ in self._sent if s > self._last_applied)
+            l_est = self.delay.update(in_flight)
+            if self.auto_delay and not self.aligned and l_est != self.identifier.delay:
+                self.identifier.delay = l_est  # the time-delay RHONN of the paper scheme
         self.model.set_state(x_used if self.aligned else None)
         t_identified = time.perf_counter()
 
@@ -274,6 +287,7 @@ class ControlEngine:
             trained=0 if taken is None else taken.trained,
             missing=0 if taken is None else taken.missing,
             horizon=horizon,
+            delay_ticks=self.delay.l,
             command=command,
             seq=self._seq,
             controller=self._active,

@@ -532,6 +532,7 @@ class ControlService:
             "saturated": command.saturated,
             "lost": out.sample is None,
             "horizon": out.horizon,
+            "delay_ticks": out.delay_ticks,
             "link": {
                 "state": str(self.link.monitor.state),
                 "rtt_s": self._link_snapshot.get("rtt_last_s"),
