@@ -27,6 +27,16 @@ def tracking_rmse(tr: Trace, transient: float) -> dict[str, float]:
     return {"x": _rms(e[:, 0]), "y": _rms(e[:, 1]), "theta": _rms(e[:, 2])}
 
 
+def tracking_rmse_measured(tr: Trace, transient: float) -> dict[str, float]:
+    """The tracking RMSE the service itself reports (frames' e_track): the reference minus
+    the state the controller acted on (the newest sample, or its prediction), not the truth.
+    With a delayed link it includes the lag of the sample."""
+    m = tr.t >= transient
+    e = tr.ref[m, :3] - tr.x_used[m, :3]
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return {"x": _rms(e[:, 0]), "y": _rms(e[:, 1]), "theta": _rms(e[:, 2])}
+
+
 def identification_rmse(tr: Trace, transient: float) -> dict[str, float]:
     """One-step RMSE of each state: the sample received minus the identifier's prediction
     of it (made one tick earlier); ticks whose sample was lost are left out."""

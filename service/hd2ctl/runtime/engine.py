@@ -106,6 +106,16 @@ class _Taken:
     missing: int
 
 
+def roll_forward(
+    identifier: RhonnIdentifier, x: FloatArray, commands: Sequence[FloatArray]
+) -> FloatArray:
+    """x(j + h) predicted from x(j) and the h commands applied in between (eq. 23):
+    xhat(m+1) = f(xhat(m)) + G_x xhat(m) + G_u u(m), the identified model stepped h times."""
+    for u in commands:
+        x = identifier.model_at(x).predict(u)
+    return x
+
+
 class ControlEngine:
     """Runs ticks, keeps the command history, switches controllers without a bump."""
 
@@ -212,13 +222,8 @@ class ControlEngine:
 
     def _present(self, x_newest: FloatArray) -> tuple[FloatArray, int]:
         """Roll the model from the newest sample over the commands in flight (eq. 23)."""
-        x = x_newest
-        horizon = 0
-        for s, u in self._sent:
-            if s > self._last_applied:
-                x = self.identifier.model_at(x).predict(u)
-                horizon += 1
-        return x, horizon
+        in_flight = [u for s, u in self._sent if s > self._last_applied]
+        return roll_forward(self.identifier, x_newest, in_flight), len(in_flight)
 
     def tick(
         self,
