@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 from websockets.sync.client import connect
 
-from support import ROOT, start_running
+from support import ROOT
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -48,8 +48,16 @@ def reset_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
 
 
 def run_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
-    """POST start until accepted (a fresh link refuses it for a moment)."""
-    start_running(c, headers)
+    """POST start until accepted: the service refuses it (409) while the link is not OK, for a
+    moment after start-up and, on a loaded machine, for some seconds after a link loss."""
+    t_end = time.monotonic() + 20
+    while True:
+        r = c.post("/api/run", json={"action": "start"}, headers=headers)
+        if r.status_code == 200:
+            return
+        if time.monotonic() > t_end:
+            raise AssertionError(f"start refused for 20 s: {r.status_code} {r.text}")
+        time.sleep(0.1)
 
 
 def ws_url(base_url: str, rate: int = 50) -> str:
@@ -84,30 +92,46 @@ def _moving_or_fault(f: dict[str, Any]) -> bool:
     return moving or f["state"] == "FAULT"
 
 
+class RunInterruptedError(Exception):
+    """The robot left RUNNING (a FAULT) while a test was measuring its motion."""
+
+
+def _fault_reason(c: httpx.Client) -> str:
+    events = c.get("/api/events", params={"limit": 20}).json()
+    faults = [e.get("reason") for e in events if e.get("to") == "FAULT"]
+    return str(faults[-1]) if faults else "?"
+
+
 def run_until_moving(
     c: httpx.Client,
     base_url: str,
     start: Any = None,
     headers: dict[str, str] | None = None,
     attempts: int = 3,
-) -> int:
-    """Start the robot (``start()``, else POST start) until frames show it driven.
+    measure: Any = None,
+) -> Any:
+    """Start the robot (``start()``, else POST start) until frames show it driven, then run
+    ``measure()`` (if given) and return its value.
 
-    On a starved machine the service may FAULT right after the start (link LOST, or a
-    deadline-miss storm): that is the service protecting the robot, not what these tests
-    check, so the robot is reset and started again. Returns the attempts it took beyond one.
+    On a starved machine the service may FAULT after a start (link LOST, or a deadline-miss
+    storm): that is the service protecting the robot, not what these tests check, so the robot
+    is reset and started again, up to ``attempts`` times; ``measure`` raises
+    :class:`RunInterruptedError` when the robot faulted while it measured. Each retry is
+    printed with the fault's reason.
     """
-    for attempt in range(attempts):
+    for _ in range(attempts):
         if start is None:
             run_robot(c, headers)
         else:
             start()
         f = wait_frame(base_url, _moving_or_fault, timeout=5.0)
-        if f["state"] == "RUNNING":
-            return attempt
-        reason = c.get("/api/status").json()["reason"]
-        print(f"\nrun_until_moving: FAULT after start ({reason}); resetting and starting again")
-        c.post("/api/estop/reset", headers=headers)
+        try:
+            if f["state"] != "RUNNING":
+                raise RunInterruptedError("FAULT right after the start")
+            return measure() if measure is not None else None
+        except RunInterruptedError as exc:
+            print(f"\nrun_until_moving: {exc} ({_fault_reason(c)}); reset, start again")
+            c.post("/api/estop/reset", headers=headers)
     raise AssertionError(f"the robot faulted on each of {attempts} starts")
 
 

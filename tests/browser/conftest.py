@@ -9,7 +9,9 @@ artifacts/screenshots/ (gitignored) when its test ends.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from typing import Any
 
 import httpx
@@ -19,25 +21,66 @@ from browser_helpers import CHROMIUM, CHROMIUM_ARGS, TOKEN, Dashboard, open_dash
 from support import Service, free_port, service
 
 
+class _Starting:
+    """A service context manager entered on a thread, so two services start at once."""
+
+    def __init__(self, cm: AbstractContextManager[Service]) -> None:
+        self._cm = cm
+        self._svc: Service | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._enter, name="service-start")
+        self._thread.start()
+
+    def _enter(self) -> None:
+        try:
+            self._svc = self._cm.__enter__()
+            _wait_link_ok(self._svc)
+        except BaseException as exc:  # re-raised in the test that needs the service
+            self._error = exc
+
+    def get(self) -> Service:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._svc is not None
+        return self._svc
+
+    def close(self) -> None:
+        self._thread.join()
+        if self._svc is not None:
+            self._cm.__exit__(None, None, None)
+
+
 @pytest.fixture(scope="session")
-def dash_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Starting]:
+    starting = _Starting(
+        service(
+            tmp_path_factory.mktemp("secured"),
+            "--viewer-port",
+            str(free_port()),
+            "--log-level",
+            "warning",
+            env={"HD2CTL_TOKEN": TOKEN},
+        )
+    )
+    yield starting
+    starting.close()
+
+
+@pytest.fixture(scope="session")
+def dash_service(
+    tmp_path_factory: pytest.TempPathFactory, _secured_starting: _Starting
+) -> Iterator[Service]:
+    """No token, no recording, no viewer (the secured service starts meanwhile)."""
     with service(tmp_path_factory.mktemp("dash"), "--no-record", "--log-level", "warning") as svc:
         _wait_link_ok(svc)
         yield svc
 
 
 @pytest.fixture(scope="session")
-def secured_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    with service(
-        tmp_path_factory.mktemp("secured"),
-        "--viewer-port",
-        str(free_port()),
-        "--log-level",
-        "warning",
-        env={"HD2CTL_TOKEN": TOKEN},
-    ) as svc:
-        _wait_link_ok(svc)
-        yield svc
+def secured_service(_secured_starting: _Starting) -> Service:
+    """A bearer token (TOKEN), recording on, the 3D viewer on a free port."""
+    return _secured_starting.get()
 
 
 def _wait_link_ok(svc: Service) -> None:

@@ -14,6 +14,7 @@ from browser_helpers import (
     SCREENSHOTS,
     TOKEN,
     Dashboard,
+    RunInterruptedError,
     open_dashboard,
     read_frames,
     reset_robot,
@@ -62,9 +63,12 @@ def test_page_loads_live_with_every_chart_and_no_console_errors(dashboard: Dashb
     assert page.locator("#chart-xy canvas").count() == 1
     dashboard.wait_for("() => document.querySelector('#conn-badge').dataset.conn === 'open'")
     assert dashboard.text("#state-badge") in {"IDLE", "RUNNING", "STOPPED_BY_ESTOP", "FAULT"}
-    link = dashboard.eval("() => document.querySelector('#link-badge').dataset.link")
+    link, text = dashboard.eval(
+        "() => { const b = document.querySelector('#link-badge'); "
+        "return [b.dataset.link, b.textContent]; }"
+    )
     assert link in {"ok", "degraded", "lost"}  # the machine's load decides which
-    assert dashboard.text("#link-badge").startswith(f"link {link} · RTT ")
+    assert text.startswith(f"link {link} · RTT ")
     # the forms are filled from the API: gains, profiles from the schema, recordings
     dashboard.wait_for("() => document.querySelector('#form-inverse_optimal [name=P_v]').value")
     with httpx.Client(base_url=dashboard.base_url) as c:
@@ -168,19 +172,23 @@ def test_reference_form_sets_the_api_reference_and_the_robot_follows(
     ref = api.get("/api/reference").json()
     assert (ref["mode"], ref["v"], ref["omega"]) == ("constant", 0.3, 0.2)
 
-    def click_start() -> None:  # refused (409) while the link warms up: click until RUNNING
-        t_end = time.monotonic() + 10
+    def click_start() -> None:  # refused (409) while the link is not OK: click until RUNNING
+        t_end = time.monotonic() + 20
         page.click("#btn-start")
         while api.get("/api/status").json()["state"] != "RUNNING":
             assert time.monotonic() < t_end, "start never accepted"
             page.wait_for_timeout(300)
             page.click("#btn-start")
 
-    run_until_moving(api, dashboard.base_url, start=click_start)
-    wait_state_badge(dashboard, "RUNNING")
-    page.wait_for_timeout(700)  # the 1 m/s^2 ramp to 0.3 m/s takes 0.3 s
-    frames = read_frames(dashboard.base_url, 2.0)
-    assert all(f["state"] == "RUNNING" for f in frames), "the run was interrupted"
+    def measure() -> list[dict[str, Any]]:
+        wait_state_badge(dashboard, "RUNNING")
+        page.wait_for_timeout(700)  # the 1 m/s^2 ramp to 0.3 m/s takes 0.3 s
+        frames = read_frames(dashboard.base_url, 2.0)
+        if not all(f["state"] == "RUNNING" for f in frames):
+            raise RunInterruptedError("FAULT while measuring")
+        return frames
+
+    frames = run_until_moving(api, dashboard.base_url, start=click_start, measure=measure)
     first, last = frames[0], frames[-1]
     dt = last["t"] - first["t"]
     dist = math.dist(first["x_used"][:2], last["x_used"][:2])
@@ -370,6 +378,25 @@ def filling_dashboard(browser: Any, dash_service: Service) -> Iterator[Dashboard
     dash.page.context.close()
 
 
+def _measure(dash: Dashboard, seconds: float) -> dict[str, Any]:
+    dash.eval("() => __hd2.perf.reset()")
+    t0 = time.monotonic()
+    dash.page.wait_for_timeout(seconds * 1000)
+    elapsed = time.monotonic() - t0
+    s: dict[str, Any] = dash.eval("() => __hd2.perf.summary()")
+    s["elapsed_s"] = elapsed
+    return s
+
+
+def _line(name: str, s: dict[str, Any]) -> str:
+    r, el = s["redraw"], s["elapsed_s"]
+    return (
+        f"{name}: median {r['median']:.2f} ms, p95 {r['p95']:.2f} ms, max {r['max']:.2f} ms "
+        f"over {r['n']} redraws in {el:.1f} s ({r['n'] / el:.1f}/s; {s['frames'] / el:.1f} "
+        f"animation frames/s); long tasks {s['longTasks']} ({s['longTaskMs']:.0f} ms)"
+    )
+
+
 def test_redraw_script_time_with_30_s_windows_on_every_chart(
     filling_dashboard: Dashboard, api: httpx.Client
 ) -> None:
@@ -384,25 +411,29 @@ def test_redraw_script_time_with_30_s_windows_on_every_chart(
     page.click("#btn-pause")  # resume: from now on every chart is drawn
     assert page.get_attribute("#btn-pause", "aria-pressed") == "false"
     page.wait_for_timeout(1000)
-    dash.eval("() => __hd2.perf.reset()")
-    t0 = time.monotonic()
-    page.wait_for_timeout(8000)
-    elapsed = time.monotonic() - t0
-    s = dash.eval("() => __hd2.perf.summary()")
+    script = _measure(dash, 7.0)
     rows = chart_tail(dash, "x")["n"]
     drawn = dash.eval("() => __hd2.perf.chartsDrawn")
-    red, ing = s["redraw"], s["ingest"]
+    # the same with the canvases rasterised inside the timing (Chromium defers that work)
+    dash.eval("() => { __hd2.perf.flushCanvases = true; }")
+    raster = _measure(dash, 4.0)
+    dash.eval("() => { __hd2.perf.flushCanvases = false; }")
+    ing = script["ingest"]
     print(
-        f"\ndashboard redraw, {len(CHART_IDS)} uPlot charts + XY canvas, {rows} rows each "
-        f"(30 s), {drawn} charts drawn per frame: median {red['median']:.2f} ms, "
-        f"p95 {red['p95']:.2f} ms, max {red['max']:.2f} ms over {red['n']} frames "
-        f"({red['n'] / elapsed:.1f} redraws/s); ingest per message median "
-        f"{ing['median']:.2f} ms, p95 {ing['p95']:.2f} ms; long tasks {s['longTasks']} "
-        f"({s['longTaskMs']:.0f} ms in {elapsed:.1f} s)"
+        f"\ndashboard, {len(CHART_IDS)} uPlot charts + the XY canvas, {rows} rows each (30 s), "
+        f"{drawn} charts drawn per redraw\n"
+        + _line("redraw script time", script)
+        + "\n"
+        + _line("redraw + rasterisation", raster)
+        + f"\ningest per WebSocket message: median {ing['median']:.2f} ms, "
+        f"p95 {ing['p95']:.2f} ms over {ing['n']} messages"
     )
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     (SCREENSHOTS / "perf.json").write_text(
-        json.dumps({**s, "rows": rows, "charts_drawn": drawn, "elapsed_s": elapsed}, indent=1)
+        json.dumps(
+            {"rows": rows, "charts_drawn": drawn, "script": script, "with_raster": raster},
+            indent=1,
+        )
     )
     dash.screenshot("dashboard_running_30s")
     # the README picture: a 10 s window, all of it on the profile
@@ -411,8 +442,9 @@ def test_redraw_script_time_with_30_s_windows_on_every_chart(
     page.set_viewport_size({"width": 1440, "height": 900})
     page.wait_for_timeout(600)
     dash.screenshot("dashboard_readme", full_page=False)
+    red = script["redraw"]
     assert drawn == len(CHART_IDS)
     assert rows > 30 * 20  # a full 30 s window (the service sends about 48 frames/s)
     assert red["n"] > 40
-    assert red["median"] < 16.0, f"median redraw {red['median']:.2f} ms"
+    assert red["median"] < 16.0, f"median redraw script time {red['median']:.2f} ms"
     dash.assert_clean()

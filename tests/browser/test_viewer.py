@@ -4,7 +4,6 @@ telemetry. viser's wire format (viser/infra/_infra.py, viser 1.x): each WebSocke
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from typing import Any
@@ -14,7 +13,14 @@ import msgspec
 import pytest
 import viser
 import zstandard
-from browser_helpers import SCREENSHOTS, TOKEN, reset_robot, run_robot
+from browser_helpers import (
+    SCREENSHOTS,
+    TOKEN,
+    RunInterruptedError,
+    reset_robot,
+    run_until_moving,
+    wait_frame,
+)
 from websockets.sync.client import connect
 
 from hd2ctl.runtime.telemetry import TelemetryHub
@@ -73,13 +79,16 @@ def test_viewer_scene_moves_the_robot_with_the_real_pose(secured_service: Servic
     with secured_service.client() as c:
         reset_robot(c, HEADERS)
         c.put("/api/reference", json={"mode": "constant", "v": 0.3, "omega": 0.0}, headers=HEADERS)
-        run_robot(c, HEADERS)
-        time.sleep(0.5)
-        updates = scene_positions(url, "/robot", 2.0)
-        with connect(url_ws(secured_service) + "/ws/telemetry?rate=50") as ws:
-            frame = next(
-                f for _ in range(10) for f in json.loads(ws.recv(timeout=2)).get("frames", [])
-            )
+
+        def measure() -> tuple[list[tuple[float, list[float]]], dict[str, Any]]:
+            time.sleep(0.5)
+            updates = scene_positions(url, "/robot", 2.0)
+            frame = wait_frame(secured_service.url, lambda f: True)
+            if c.get("/api/status").json()["state"] != "RUNNING":
+                raise RunInterruptedError("FAULT while measuring")
+            return updates, frame
+
+        updates, frame = run_until_moving(c, secured_service.url, headers=HEADERS, measure=measure)
         reset_robot(c, HEADERS)
     # about 30 updates a second while the robot moves (the hub is polled at 30 Hz)
     assert len(updates) >= 20, f"{len(updates)} /robot position updates in 2 s"
@@ -89,10 +98,6 @@ def test_viewer_scene_moves_the_robot_with_the_real_pose(secured_service: Servic
     # and it is where the telemetry says the robot is (to within its travel in ~0.3 s)
     assert math.dist(last[:2], frame["x_used"][:2]) < 0.15
     assert last[2] == 0.0
-
-
-def url_ws(svc: Service) -> str:
-    return svc.url.replace("http://", "ws://")
 
 
 # --- the scene adapter in-process, on a hub fed by hand -------------------------------------
@@ -159,7 +164,7 @@ def test_viewer_client_renders_the_scene_in_chromium(
     try:
         page.goto(viewer_url(secured_service) + "/")
         page.locator("canvas").first.wait_for(state="visible", timeout=15_000)
-        page.wait_for_timeout(4000)  # the client fades the scene in
+        page.wait_for_timeout(3000)  # the client fades the scene in
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SCREENSHOTS / "viewer.png"))
     finally:

@@ -65,6 +65,24 @@ const fmt = (v) => {
   return v.toFixed(a < 1 ? 4 : a < 100 ? 3 : 1);
 };
 
+/** An axis tick label: plain digits from 1e-3 to 1e6, else exponent notation. */
+function tick(v) {
+  const a = Math.abs(v);
+  if (a >= 1e6) return v.toExponential(2);
+  if (v !== 0 && a < 1e-3) return v.toExponential(1);
+  return String(+v.toPrecision(6));
+}
+
+/** Auto range: uPlot's, but a flat series gets +-10 % (or +-1) instead of [0, 100]. */
+function autoRange(u, lo, hi) {
+  if (lo == null || hi == null) return [0, 1];
+  if (lo === hi) {
+    const d = Math.abs(lo) * 0.1 || 1;
+    return [lo - d, hi + d];
+  }
+  return uPlot.rangeNum(lo, hi, 0.1, true);
+}
+
 function axisOpts(a) {
   return {
     scale: a.scale || "y",
@@ -76,7 +94,7 @@ function axisOpts(a) {
     gap: 3,
     grid: { show: (a.side ?? 3) === 3, stroke: "rgba(128,128,128,0.18)", width: 1 },
     ticks: { show: false },
-    values: (u, splits) => splits.map((v) => (Math.abs(v) >= 1e4 || (v !== 0 && Math.abs(v) < 1e-3) ? v.toExponential(0) : +v.toPrecision(4))),
+    values: (u, splits) => splits.map(tick),
     font: "11px system-ui, sans-serif",
     labelFont: "11px system-ui, sans-serif",
   };
@@ -116,7 +134,9 @@ export class ChartSet {
     const body = document.createElement("div");
     body.className = "plot";
     card.appendChild(body);
-    const scales = { x: { time: false }, ...(spec.scales || {}) };
+    const scales = { x: { time: false }, y: { range: autoRange } };
+    for (const sr of spec.series) if (sr.scale && !scales[sr.scale]) scales[sr.scale] = { range: autoRange };
+    Object.assign(scales, spec.scales || {});
     const axes = [
       { ...axisOpts({ label: "t (s)" }), scale: "x", side: 2, size: 30, label: undefined,
         grid: { stroke: "rgba(128,128,128,0.18)", width: 1 }, values: undefined },

@@ -24,7 +24,8 @@ const decoder = new FrameDecoder();
 const perf = new PagePerf();
 const charts = new ChartSet($("#charts"), store);
 const xy = new XYPlot($("#chart-xy"), store);
-let dirty = false;
+let dirty = false; // new rows since the last redraw
+let badgesDue = false; // a new frame for the badges (updated even while paused)
 let lastFrame = null;
 charts.onShow = () => { dirty = true; }; // a chart scrolled into view: draw it now
 
@@ -39,6 +40,7 @@ function ingest(frames) {
     lastFrame = f;
   }
   dirty = true;
+  badgesDue = true;
 }
 
 const telemetry = new TelemetryClient({
@@ -62,8 +64,15 @@ function redraw() {
   const t0 = performance.now();
   perf.chartsDrawn = charts.redraw();
   xy.draw(store.since(0, store.last(0) - charts.windowS));
-  updateFrameBadges();
+  if (perf.flushCanvases) flushCanvases(); // benchmark only: rasterise now, inside the timing
   perf.redraw.add(performance.now() - t0);
+}
+
+// Chromium records canvas 2D calls and rasterises them later, when the frame is committed;
+// reading one pixel back forces that work to happen here (docs/benchmarks.md, "Dashboard").
+function flushCanvases() {
+  for (const u of charts.charts.values()) u.ctx.getImageData(0, 0, 1, 1);
+  xy.ctx.getImageData(0, 0, 1, 1);
 }
 
 let resizeDue = false;
@@ -72,6 +81,11 @@ function loop() {
     resizeDue = false;
     charts.resize();
     xy.resize();
+  }
+  perf.frames++;
+  if (badgesDue) {
+    badgesDue = false;
+    updateFrameBadges();
   }
   redraw();
   requestAnimationFrame(loop);
@@ -90,18 +104,25 @@ function setStateBadge(state) {
 }
 
 let shownLink = "";
+let linkShownAt = 0;
 function updateFrameBadges() {
   const f = lastFrame;
   if (!f) return;
   setStateBadge(f.state);
   const link = f.link || {};
-  const rtt = link.rtt_s == null ? "–" : `${(link.rtt_s * 1e3).toFixed(1)} ms`;
-  const text = `link ${link.state || "?"} · RTT ${rtt}`;
-  if (text !== shownLink) {
-    shownLink = text;
-    const b = $("#link-badge");
-    b.dataset.link = String(link.state || "").toLowerCase();
-    b.textContent = text;
+  const state = String(link.state || "").toLowerCase();
+  const b = $("#link-badge");
+  const now = performance.now();
+  // the state at once; the RTT figure at most 4 times a second (it changes every frame)
+  if (state !== b.dataset.link || now - linkShownAt > 250) {
+    const rtt = link.rtt_s == null ? "–" : `${(link.rtt_s * 1e3).toFixed(1)} ms`;
+    const text = `link ${state || "?"} · RTT ${rtt}`;
+    if (text !== shownLink) {
+      shownLink = text;
+      b.dataset.link = state;
+      b.textContent = text;
+    }
+    linkShownAt = now;
   }
   const c = $("#controller-badge");
   if (c.textContent !== f.controller) c.textContent = f.controller;
@@ -110,7 +131,7 @@ function updateFrameBadges() {
 async function pollStatus() {
   try {
     const s = await get("/api/status");
-    setStateBadge(s.state);
+    if (!telemetry.ws) setStateBadge(s.state); // else the frames keep it (they are newer)
     $("#state-reason").textContent = s.reason ? `(${s.reason})` : "";
     if (!telemetry.ws) {
       const b = $("#link-badge");

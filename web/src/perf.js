@@ -41,6 +41,8 @@ export class PagePerf {
     this.ingest = new Stats(); // one WebSocket message: JSON.parse + decode + push
     this.longTasks = 0;
     this.longTaskMs = 0;
+    this.flushCanvases = false; // benchmark switch: time the rasterisation with the redraw
+    this.frames = 0; // animation frames seen (for the achieved frame rate)
     try {
       new PerformanceObserver((list) => {
         for (const e of list.getEntries()) {
@@ -58,12 +60,14 @@ export class PagePerf {
     this.ingest.reset();
     this.longTasks = 0;
     this.longTaskMs = 0;
+    this.frames = 0;
   }
 
   summary() {
     return {
       redraw: this.redraw.summary(),
       ingest: this.ingest.summary(),
+      frames: this.frames,
       longTasks: this.longTasks,
       longTaskMs: this.longTaskMs,
     };

@@ -115,7 +115,10 @@ export class XYPlot {
     const decimals = Math.max(0, -Math.floor(Math.log10(step)));
     const label = (v) => (Math.abs(v) < step / 2 ? 0 : v).toFixed(decimals);
     ctx.textBaseline = "bottom";
-    for (let g = Math.ceil(xa / step) * step; g <= xb; g += step) ctx.fillText(label(g), px(g) + 2, H - 2);
+    for (let g = Math.ceil(xa / step) * step; g <= xb; g += step) {
+      const text = label(g);
+      ctx.fillText(text, Math.min(px(g) + 2, W - ctx.measureText(text).width - 2), H - 2);
+    }
     ctx.textBaseline = "top";
     for (let g = Math.ceil(ya / step) * step; g <= yb; g += step) ctx.fillText(label(g), 2, py(g) + 2);
     // paths and poses
