@@ -53,11 +53,15 @@ def spd_matrix(name: str, value: npt.ArrayLike, upper: float = 1e9) -> FloatArra
 
 @dataclass(frozen=True, slots=True)
 class KinematicGains:
-    """Kanayama-style tracking gains (eq. 16): k_x in 1/s, k_y in 1/m^2, k_theta in 1/m."""
+    """Kanayama-style tracking gains (eq. 16): k_x in 1/s, k_y in 1/m^2, k_theta in 1/m.
 
-    k_x: float = 3.0
-    k_y: float = 20.0
-    k_theta: float = 5.0
+    The defaults of all the gain classes are the tuned settings of docs/results.md
+    ("Tuning"), so the service and ``hd2ctl reproduce`` start from the same place.
+    """
+
+    k_x: float = 5.0
+    k_y: float = 40.0
+    k_theta: float = 8.0
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_y", "k_theta"):
@@ -73,9 +77,9 @@ class InverseOptimalGains:
     SPD matrix. i_max bounds the desired currents, A.
     """
 
-    P_v: FloatArray = field(default_factory=lambda: 1e6 * np.eye(2))
+    P_v: FloatArray = field(default_factory=lambda: 1e7 * np.eye(2))
     R_v: FloatArray = field(default_factory=lambda: np.eye(2))
-    P_i: FloatArray = field(default_factory=lambda: 1e5 * np.eye(2))
+    P_i: FloatArray = field(default_factory=lambda: 1e6 * np.eye(2))
     R_i: FloatArray = field(default_factory=lambda: np.eye(2))
     i_max: float = 30.0
 
@@ -94,8 +98,8 @@ class SuperTwistingGains:
     k1 in V/(rad/s)^(1/2), k2 in V/s.
     """
 
-    k1: float = 6.0
-    k2: float = 400.0
+    k1: float = 2.0
+    k2: float = 50.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k1", _positive("super_twisting.k1", self.k1, 1e3))

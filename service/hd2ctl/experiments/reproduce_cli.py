@@ -22,7 +22,8 @@ def add_reproduce_parser(subparsers: Any) -> argparse.ArgumentParser:
         "reproduce",
         help="run the paper's scenarios; write results.json, results.md and figures",
         description="Run the paper's scenarios (simulation, comparison_inverse_optimal, "
-        "comparison_super_twisting, realtime_1, realtime_2) and write OUT/results.json, "
+        "comparison_super_twisting, realtime_1, realtime_2), the comparison under the "
+        "real-time impairments, and the delay and loss sweep, and write OUT/results.json, "
         "OUT/results.md and OUT/figures/*.png (docs/results.md).",
     )
     p.add_argument(

@@ -120,7 +120,7 @@ def sweep_figure(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 6), dpi=100)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 8), dpi=100)  # 1200 x 800 px like the rest
     styles = {"uncompensated": "o-", "aligned": "s-", "predicted": "^--"}
     for ax, key, unit, scale in ((axes[0], "x", "mm", 1e3), (axes[1], "theta", "mrad", 1e3)):
         for scheme in SCHEMES:

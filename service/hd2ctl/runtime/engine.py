@@ -104,6 +104,7 @@ class _Taken:
     error: FloatArray
     trained: int
     missing: int
+    sample: FloatArray | None  # the sample taken in (None: none new)
 
 
 def roll_forward(
@@ -180,14 +181,21 @@ class ControlEngine:
             self._last_applied = max(self._last_applied, newest.applied_command_seq)
         xhat = self._xhat_next if self._xhat_next is not None else _NAN
         obs = self.identifier.observe(None if newest is None else newest.x)
-        return _Taken(obs.x_used, xhat, obs.error, int(obs.trained), int(newest is None))
+        return _Taken(
+            obs.x_used,
+            xhat,
+            obs.error,
+            int(obs.trained),
+            int(newest is None),
+            None if newest is None else newest.x,
+        )
 
-    def _command_after(self, seq: int) -> FloatArray:
-        """The command the robot held after applying ``seq`` (our best guess of the next)."""
+    def _command_after(self, seq: int) -> tuple[int, FloatArray]:
+        """The command after ``seq`` (our best guess of what the robot applied next)."""
         for s, u in self._sent:
             if s > seq:
-                return u
-        return self._u_last
+                return s, u
+        return seq, self._u_last
 
     def _take_aligned(self, samples: Sequence[Measurement]) -> _Taken | None:
         taken: _Taken | None = None
@@ -202,19 +210,22 @@ class ControlEngine:
             if not s.is_finite:  # a corrupt sample: counted as non-finite, never trained on
                 x_j = _NAN
                 if not np.isfinite(u_j).all():
-                    u_j = self._command_after(self._last_applied)
+                    u_j = self._command_after(self._last_applied)[1]
             if self._last_sample >= 0:
+                guess = self._last_applied
                 for _ in range(min(s.seq - self._last_sample - 1, self.max_horizon)):
                     # a lost sample: step the model over it with our best guess of the
-                    # voltages, and do not train on it (nor on the pair that follows)
-                    self.identifier.predict(self._command_after(self._last_applied))
+                    # voltages (the commands in order), and do not train on it (nor on the
+                    # pair that follows)
+                    guess, u_guess = self._command_after(guess)
+                    self.identifier.predict(u_guess)
                     self.identifier.observe(None)
                     missing += 1
                 xhat = self.identifier.predict(u_j)  # eq. 22: (x(j-1), u(j-1 -> j))
             obs = self.identifier.observe(x_j)
             trained = int(obs.trained) + (taken.trained if taken else 0)
             missing += taken.missing if taken else 0
-            taken = _Taken(obs.x_used, xhat, obs.error, trained, missing)
+            taken = _Taken(obs.x_used, xhat, obs.error, trained, missing, s.x)
             self._last_sample = s.seq
             if s.applied_command_seq >= 0:
                 self._last_applied = s.applied_command_seq
@@ -283,7 +294,7 @@ class ControlEngine:
         self._seq = self._seq + 1 if command_seq is None else command_seq
         self._sent.append((self._seq, np.array(command.u)))
         self._u_last = np.array(command.u)
-        newest = max(samples, key=lambda s: s.seq).x if samples else None
+        newest = None if taken is None else taken.sample
         return TickOutput(
             x_used=np.array(x_used),
             sample=None if newest is None else np.array(newest),
