@@ -13,6 +13,7 @@ import pytest
 from browser_helpers import (
     SCREENSHOTS,
     TOKEN,
+    VIEWPORT,
     Dashboard,
     RunInterruptedError,
     open_dashboard,
@@ -411,40 +412,87 @@ def test_redraw_script_time_with_30_s_windows_on_every_chart(
     page.click("#btn-pause")  # resume: from now on every chart is drawn
     assert page.get_attribute("#btn-pause", "aria-pressed") == "false"
     page.wait_for_timeout(1000)
-    script = _measure(dash, 7.0)
+    script = _measure(dash, 6.0)
     rows = chart_tail(dash, "x")["n"]
     drawn = dash.eval("() => __hd2.perf.chartsDrawn")
     # the same with the canvases rasterised inside the timing (Chromium defers that work)
     dash.eval("() => { __hd2.perf.flushCanvases = true; }")
-    raster = _measure(dash, 4.0)
+    raster = _measure(dash, 3.0)
     dash.eval("() => { __hd2.perf.flushCanvases = false; }")
-    ing = script["ingest"]
-    print(
-        f"\ndashboard, {len(CHART_IDS)} uPlot charts + the XY canvas, {rows} rows each (30 s), "
-        f"{drawn} charts drawn per redraw\n"
-        + _line("redraw script time", script)
-        + "\n"
-        + _line("redraw + rasterisation", raster)
-        + f"\ningest per WebSocket message: median {ing['median']:.2f} ms, "
-        f"p95 {ing['p95']:.2f} ms over {ing['n']} messages"
-    )
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    (SCREENSHOTS / "perf.json").write_text(
-        json.dumps(
-            {"rows": rows, "charts_drawn": drawn, "script": script, "with_raster": raster},
-            indent=1,
-        )
-    )
     dash.screenshot("dashboard_running_30s")
     # the README picture: a 10 s window, all of it on the profile
     page.wait_for_timeout(max(0.0, 10.5 - (time.monotonic() - t_run)) * 1000)
     page.select_option("#window-select", "10")
     page.set_viewport_size({"width": 1440, "height": 900})
     page.wait_for_timeout(600)
-    dash.screenshot("dashboard_readme", full_page=False)
-    red = script["redraw"]
+    # (a FAULT during the run, on a starved machine, would make a poor README picture)
+    faulted = api.get("/api/status").json()["state"] != "RUNNING"
+    dash.screenshot("dashboard_readme_faulted" if faulted else "dashboard_readme", full_page=False)
+    # exactly 50 Hz: the service's rate drops when the machine is loaded (ticks skipped), so
+    # the socket is stopped and synthetic frames of the same shape are replayed at 50 Hz
+    page.set_viewport_size(VIEWPORT)
+    page.select_option("#window-select", "30")
+    dash.eval(REPLAY_50HZ)
+    page.wait_for_timeout(1000)
+    replay = _measure(dash, 5.0)
+    replay_rows = chart_tail(dash, "x")["n"]
+    ing = script["ingest"]
+    print(
+        f"\ndashboard, {len(CHART_IDS)} uPlot charts + the XY canvas, 30 s windows, "
+        f"{drawn} charts drawn per redraw\n"
+        + _line(f"live service, {rows} rows: redraw script time", script)
+        + "\n"
+        + _line(f"live service, {rows} rows: redraw + rasterisation", raster)
+        + "\n"
+        + _line(f"50 Hz replay, {replay_rows} rows: redraw script time", replay)
+        + f"\ningest per WebSocket message: median {ing['median']:.2f} ms, "
+        f"p95 {ing['p95']:.2f} ms over {ing['n']} messages"
+    )
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    (SCREENSHOTS / "perf.json").write_text(
+        json.dumps(
+            {
+                "rows": rows,
+                "charts_drawn": drawn,
+                "script": script,
+                "with_raster": raster,
+                "replay_rows": replay_rows,
+                "replay_50hz": replay,
+            },
+            indent=1,
+        )
+    )
     assert drawn == len(CHART_IDS)
     assert rows > 30 * 20  # a full 30 s window (the service sends about 48 frames/s)
-    assert red["n"] > 40
-    assert red["median"] < 16.0, f"median redraw script time {red['median']:.2f} ms"
+    assert replay_rows >= 1500
+    for name, s in (("live", script), ("50 Hz replay", replay)):
+        red = s["redraw"]
+        assert red["n"] > 30, f"{name}: only {red['n']} redraws"
+        assert red["median"] < 16.0, f"{name}: median redraw script time {red['median']:.2f} ms"
     dash.assert_clean()
+
+
+# Stop the socket, fill 30 s at 50 Hz with synthetic frames of the real shape (every value
+# moving), then push one more every 20 ms, as the WebSocket would at ?rate=50.
+REPLAY_50HZ = """() => {
+  const h = window.__hd2;
+  h.telemetry.stop();
+  h.store.clear();
+  const mk = (t) => {
+    const w = (a, f, p) => a * Math.sin(f * t + p);
+    const state = (d) => [w(1, 0.2, d), w(0.5, 0.4, d), 0.2 * t + d, 5 + w(1, 1, d),
+                          5 + w(1, 1.3, d), w(2, 3, d), w(2, 3.3, d)];
+    return {k: Math.round(t / 0.02), t, state: "RUNNING", controller: "inverse_optimal",
+      x: state(0), x_used: state(0), xhat: state(0.02), e_ident: state(0).map((v) => v * 1e-3),
+      ref: [w(1, 0.2, 0.05), w(0.5, 0.4, 0.05), 0.2 * t, 0.3, 0.2],
+      e_track: [w(0.01, 2, 0), w(0.01, 2.2, 0), w(0.02, 2.4, 0)],
+      chi2_ref: [5 + w(1, 1, 0.1), 5 + w(1, 1.3, 0.1)], u: [8 + w(2, 5, 0), 8 + w(2, 5.5, 0)],
+      saturated: false, lost: false, horizon: 0,
+      link: {state: "ok", rtt_s: 0.004 + w(0.001, 7, 0), loss_down: 0, loss_up: 0.01,
+             jitter_s: 0.001, age_s: 0.0003},
+      loop: {lateness_s: 0.0002 + w(0.0001, 9, 0), missed: 0}};
+  };
+  let t = 0;
+  for (let i = 0; i < 1500; i++, t += 0.02) h.ingest([mk(t)]);
+  window.__replay = setInterval(() => { h.ingest([mk(t)]); t += 0.02; }, 20);
+}"""

@@ -459,4 +459,5 @@ telemetry.start();
 requestAnimationFrame(loop);
 
 // for the browser tests and the console
-window.__hd2 = { store, charts: charts.charts, chartSet: charts, xy, perf, telemetry, api };
+// (ingest lets the benchmark replay frames at an exact rate, with the socket stopped)
+window.__hd2 = { store, charts: charts.charts, chartSet: charts, xy, perf, telemetry, api, ingest };
