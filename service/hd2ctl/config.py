@@ -84,6 +84,9 @@ class ControlSection(_Section):
     fault_on_link_lost: bool = True
     storm_misses: int = Field(50, ge=1, description="missed deadlines in storm_window = FAULT")
     storm_window: float = Field(1.0, gt=0, le=60)
+    divergence_resets: int = Field(
+        20, ge=1, description="identifier neuron resets in storm_window = numeric FAULT"
+    )
 
 
 class ReferenceSection(_Section):

@@ -18,11 +18,13 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import dataclasses
+import gc
 import logging
 import os
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -35,6 +37,7 @@ from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.link.monitor import LinkState
+from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
 from hd2ctl.runtime.factory import ControllerSettings, build_engine, warm_up
@@ -178,6 +181,8 @@ class ControlService:
             )
         )
         self.counters = _Counters()
+        self._resets_seen = 0  # identifier neuron resets counted so far
+        self._reset_times: deque[float] = deque(maxlen=10_000)
         self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[Any]]] = (
             queue.SimpleQueue()
         )
@@ -273,6 +278,13 @@ class ControlService:
             self.T * 1e3,
         )
         self._publish_status()
+        # Everything alive now (modules, numba dispatchers, numpy, the engine) lives as long
+        # as the process: frozen out of the collector's reach, a full collection no longer
+        # walks it. Unfrozen, a gen-2 collection took 60-100 ms on the 2-core VM, in whichever
+        # thread of the process triggered it, and the tick waited: late by about the link's
+        # LOST timeout (docs/reliability.md).
+        gc.collect()
+        gc.freeze()
         self._ready.set()
         self.loop.start()
         next_snapshot = 0.0
@@ -347,7 +359,7 @@ class ControlService:
         for sink in self._sinks:
             sink.tick(frame)
         self.loop.stage("publish")
-        self._safety_checks(t)
+        self._safety_checks(t, bool(samples))
         self.loop.end_tick()
 
     def _count(self, out: TickOutput, samples: list[Measurement]) -> None:
@@ -357,17 +369,48 @@ class ControlService:
         c.trained += out.trained
         c.predicted_samples += out.missing
 
-    def _safety_checks(self, t: float) -> None:
+    def _safety_checks(self, t: float, fresh: bool) -> None:
+        ctl = self.config.control
+        resets = self._count_identifier_resets(t, ctl.storm_window)
         if self.machine.state is not State.RUNNING:
             return
         link_state = self.link.monitor.state
-        if self.config.control.fault_on_link_lost and link_state is LinkState.LOST:
+        if ctl.fault_on_link_lost and link_state is LinkState.LOST:
             self._fault("link LOST: no valid telemetry within the monitor's timeout", t)
             return
-        ctl = self.config.control
+        status = self.link.status
+        if ctl.fault_on_link_lost and fresh and status and StatusFlags.WATCHDOG_TRIPPED in status:
+            # the telemetry flows but no command reached the robot within its watchdog time:
+            # the uplink is lost. The robot stopped itself and would drive again on the next
+            # command, towards a reference that has moved on.
+            self._fault("robot watchdog tripped: no command reached the robot (uplink lost)", t)
+            return
+        if resets >= ctl.divergence_resets:
+            # neurons whose weights left their bound, over and over: the model the
+            # controllers design on is not converging (numeric fault: zero volts, fresh weights)
+            self.counters.faults += 1
+            self._fault(
+                f"numeric fault: identifier diverging ({resets} neuron resets in "
+                f"{ctl.storm_window:g} s)",
+                t,
+            )
+            self.engine.reset_identifier()
+            self._reset_times.clear()
+            return
         missed = self.loop.missed_in_last(ctl.storm_window)
         if missed >= ctl.storm_misses:
             self._fault(f"deadline-miss storm: {missed} missed in {ctl.storm_window:g} s", t)
+
+    def _count_identifier_resets(self, t: float, window: float) -> int:
+        """Neuron resets of the identifier within the last ``window`` s (O(1) per tick)."""
+        total = sum(self.engine.identifier.counters.resets)
+        new, self._resets_seen = total - self._resets_seen, total
+        times = self._reset_times
+        if new > 0:
+            times.extend([t] * min(new, times.maxlen or new))
+        while times and times[0] < t - window:
+            times.popleft()
+        return len(times)
 
     def _fault(self, reason: str, t: float) -> None:
         tr = self.machine.fault(t, reason)
