@@ -114,11 +114,18 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     )
     reporter.start()
     sock.settimeout(0.2)
+    parent = os.getppid()
     try:
         while not stopping.is_set():
             try:
                 data = sock.recv(MAX_DATAGRAM)
             except TimeoutError:
+                # a datagram socket pair gives no end-of-file when the API process dies
+                # (SIGKILL, the OOM killer): without this the loop would drive the robot on
+                # with no API left to stop it
+                if os.getppid() != parent:
+                    log.error("the API process (pid %d) is gone: stopping", parent)
+                    break
                 continue
             except OSError:
                 break
