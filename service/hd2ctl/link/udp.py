@@ -40,7 +40,7 @@ from typing import Final
 
 import numpy as np
 
-from hd2ctl.link.monitor import Arrival, LinkMonitor, MonitorConfig
+from hd2ctl.link.monitor import Arrival, LinkMonitor, LinkState, MonitorConfig
 from hd2ctl.link.protocol import (
     NO_SEQ,
     CommandFlags,
@@ -229,7 +229,9 @@ class RobotLink:
     async def _hello_loop(self) -> None:
         while True:
             await asyncio.sleep(self.config.hello_interval_s)
-            if self._hello_wanted:
+            # also while LOST (docs/protocol.md): a robot that rebooted knows no peer and
+            # sends no telemetry until a HELLO names one, so nothing else would revive it
+            if self._hello_wanted or self.monitor.state is LinkState.LOST:
                 self.send_hello()
 
     def send_hello(self) -> None:
@@ -283,6 +285,10 @@ class RobotLink:
                 return
             self._nonces.clear()
             self._adopt_session(header.session)
+            if self._replay is not None:
+                # an answer to our own fresh nonce: the robot's numbering now, even when a
+                # reboot drew the same session id (docs/protocol.md, the HELLO exchange)
+                self._replay.reset()
             if self._replay is not None and not self._replay.accept(header.seq):
                 mon.on_drop(DropReason.REPLAYED, now)
                 return
