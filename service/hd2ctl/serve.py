@@ -17,6 +17,7 @@ import logging
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack
@@ -93,11 +94,18 @@ class EmbeddedEmulator:
         ]
         if e.plant:
             cmd += ["--plant", e.plant]
-        if config.robot.key:
-            cmd += ["--key", config.robot.key]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()
+        with contextlib.ExitStack() as secret:
+            if config.robot.key:
+                # a file only this user can read, gone once the emulator has read it: on the
+                # command line the key would show in `ps` and /proc/PID/cmdline to everyone
+                tmp = Path(secret.enter_context(tempfile.TemporaryDirectory(prefix="hd2ctl-")))
+                key_file = tmp / "key"
+                key_file.touch(mode=0o600)
+                key_file.write_text(config.robot.key, encoding="ascii")
+                cmd += ["--key", str(key_file)]
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            assert self.proc.stdout is not None
+            line = self.proc.stdout.readline()  # "ready": the key has been read
         try:
             ready = json.loads(line)
             self.address: tuple[str, int] = ("127.0.0.1", int(ready["port"]))

@@ -355,8 +355,8 @@ class RobotEmulator:
         """
         cmd = request.get("cmd")
         with self._lock:
-            if cmd == "status":
-                return {"status": self.status()}
+            if cmd == "status":  # "timing": false skips the lateness percentiles (~ms)
+                return {"status": self.status(timing=request.get("timing", True) is not False)}
             if cmd == "ping":
                 return {"t": self.now()}
             if cmd == "impair":
@@ -460,11 +460,15 @@ class RobotEmulator:
             "cpu_loop_thread": self._loop_cpu / loop_wall if loop_wall > 0 else None,
         }
 
-    def status(self) -> dict[str, Any]:
-        """Everything worth knowing, JSON-able: firmware state, link counters, timing."""
+    def status(self, *, timing: bool = True) -> dict[str, Any]:
+        """Everything worth knowing, JSON-able: firmware state, link counters, timing.
+
+        ``timing=False`` leaves out ``timing``: its percentiles over up to 2^17 lateness
+        samples cost milliseconds of the emulator's own loop, too much to poll often.
+        """
         with self._lock:
             fw = self.firmware.status().as_dict()
-            return {
+            out = {
                 "t": self.now(),
                 "peer": list(self._peer) if self._peer is not None else None,
                 "firmware": fw,
@@ -480,5 +484,7 @@ class RobotEmulator:
                 "send_errors": self._send_errors,
                 "control_errors": self._control_errors,
                 "loop_errors": self._loop_errors,
-                "timing": self.timing(),
             }
+            if timing:
+                out["timing"] = self.timing()
+            return out
