@@ -195,6 +195,9 @@ def open_dashboard(browser: Any, base_url: str, **context: Any) -> Dashboard:
     page.on("console", on_console)
     page.on("pageerror", lambda exc: dash.errors.append(f"page error: {exc}"))
     page.goto(base_url + "/")
-    # live: the hello arrived and the first frames are in the store
-    dash.wait_for("() => window.__hd2 && __hd2.store.length > 5", timeout=15)
+    # live: the first frames are in the store and the charts have drawn them
+    dash.wait_for(
+        "() => window.__hd2 && __hd2.store.length > 5 && __hd2.charts.get('x').data[0].length",
+        timeout=15,
+    )
     return dash

@@ -3,7 +3,10 @@
 
 Two services per session: ``dash_service`` (no token, no recording, no viewer) for most
 dashboard tests, and ``secured_service`` (a bearer token, recording on, the 3D viewer on a free
-port) for the token, recording and viewer tests. Every page gets a screenshot in
+port) for the token, recording and viewer tests. They run with control periods of 5 and 10 ms
+instead of the default 3 ms: the page sees the same frames (at ?rate=50 the 5 ms service sends
+exactly 50 a second), and on a two-core machine that also runs Chromium the slower loops leave
+the emulated robot enough CPU not to lose its link. Every page gets a screenshot in
 artifacts/screenshots/ (gitignored) when its test ends.
 """
 
@@ -56,6 +59,8 @@ def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Sta
     starting = _Starting(
         service(
             tmp_path_factory.mktemp("secured"),
+            "--period",
+            "0.01",
             "--viewer-port",
             str(free_port()),
             "--log-level",
@@ -72,7 +77,14 @@ def dash_service(
     tmp_path_factory: pytest.TempPathFactory, _secured_starting: _Starting
 ) -> Iterator[Service]:
     """No token, no recording, no viewer (the secured service starts meanwhile)."""
-    with service(tmp_path_factory.mktemp("dash"), "--no-record", "--log-level", "warning") as svc:
+    with service(
+        tmp_path_factory.mktemp("dash"),
+        "--no-record",
+        "--period",
+        "0.005",
+        "--log-level",
+        "warning",
+    ) as svc:
         _wait_link_ok(svc)
         yield svc
 

@@ -14,6 +14,9 @@ import { TelemetryClient } from "./telemetry.js";
 import { XYPlot } from "./xyplot.js";
 
 const RATE_HZ = 50;
+// At most this many redraws a second: smooth enough for telemetry, and on a small laptop that
+// also runs the service (software-rasterised canvases) it leaves the CPU to the control loop.
+const MAX_REDRAW_HZ = 30;
 const CAPACITY = 4096; // rows: 60 s at 50 Hz (3000) with room to spare
 
 const $ = (sel) => document.querySelector(sel);
@@ -76,7 +79,9 @@ function flushCanvases() {
 }
 
 let resizeDue = false;
-function loop() {
+let lastRedraw = -Infinity;
+function loop(now) {
+  requestAnimationFrame(loop);
   if (resizeDue) {
     resizeDue = false;
     charts.resize();
@@ -87,8 +92,10 @@ function loop() {
     badgesDue = false;
     updateFrameBadges();
   }
+  // (4 ms of slack: animation frames come every 16.7 ms, give or take)
+  if (now - lastRedraw < 1000 / MAX_REDRAW_HZ - 4) return;
+  if (dirty && !charts.paused) lastRedraw = now;
   redraw();
-  requestAnimationFrame(loop);
 }
 
 new ResizeObserver(() => { resizeDue = true; }).observe($("#charts"));
@@ -276,14 +283,22 @@ function referenceBody() {
 }
 
 function showReference(r) {
-  const f = refForm.elements;
   let text = `in force: ${r.mode}`;
   if (r.mode === "constant") text += ` v = ${r.v} m/s, ω = ${r.omega} rad/s`;
   if (r.mode === "profile") text += ` "${r.profile}"`;
   if (r.mode === "piecewise_linear") text += `, ${r.points.length} points`;
   if (r.limits) text += ` (limits |v| ≤ ${r.limits.v_max}, |ω| ≤ ${r.limits.omega_max})`;
-  $("#reference-current").textContent = text;
-  return f;
+  const el = $("#reference-current");
+  if (el.textContent !== text) el.textContent = text;
+}
+
+async function pollSettings() { // what another client may have changed
+  try {
+    showReference(await get("/api/reference"));
+    showGains(await get("/api/gains"));
+  } catch {
+    // the connection badge says why
+  }
 }
 
 refForm.addEventListener("submit", async (e) => {
@@ -331,7 +346,7 @@ for (const form of document.querySelectorAll("form.gains")) {
   form.addEventListener("submit", async (e) => {
     e.preventDefault();
     const r = await act(group.replace("_", " "), () => put("/api/gains", gainsBody(form)), form);
-    if (r) showGains(r);
+    if (r) showGains(r, form);
   });
 }
 
@@ -347,20 +362,22 @@ function gainsBody(form) {
   return { [group]: body };
 }
 
-function showGains(g) {
-  for (const form of document.querySelectorAll("form.gains")) {
-    const group = form.dataset.group;
-    const f = form.elements;
-    if (group === "controller") f.controller.value = g.controller;
-    else if (group === "delay") f.delay.value = g.delay;
-    else {
-      for (const el of form.querySelectorAll("input[name]")) {
-        const v = g[group] && g[group][el.name];
-        if (v !== undefined) el.value = el.dataset.kind === "matrix" ? formatMatrix(v) : v;
-      }
-    }
+// An input the user has typed into keeps its text until its form is applied: the periodic
+// refresh from GET /api/gains (another client may change them) only updates the others.
+for (const el of document.querySelectorAll("form.gains [name]")) {
+  el.addEventListener("input", () => { el.dataset.edited = "1"; });
+}
+
+function showGains(g, appliedForm = null) {
+  if (appliedForm) for (const el of appliedForm.querySelectorAll("[name]")) delete el.dataset.edited;
+  for (const el of document.querySelectorAll("form.gains [name]")) {
+    if (el.dataset.edited) continue;
+    const group = el.form.dataset.group;
+    const v = group === "controller" || group === "delay" ? g[group] : g[group] && g[group][el.name];
+    if (v === undefined || v === null) continue;
+    const text = el.dataset.kind === "matrix" ? formatMatrix(v) : String(v);
+    if (el.value !== text && document.activeElement !== el) el.value = text;
   }
-  $("#controller-badge").textContent = g.controller;
 }
 
 async function loadGains() {
@@ -454,6 +471,7 @@ loadGains();
 loadRecordings();
 pollStatus();
 setInterval(pollStatus, 500);
+setInterval(pollSettings, 2000);
 setInterval(showPerf, 2000);
 telemetry.start();
 requestAnimationFrame(loop);

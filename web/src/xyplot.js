@@ -3,10 +3,12 @@
 
 import { REAL, IDENT, REF } from "./palette.js";
 
+// drawn in this order: the real path on top, the identified one under it, the reference
+// (dashed, wider) under both, so that where they agree all three still show
 const TRACES = [
-  { key: "ref", label: "reference", x: "x_r", y: "y_r", th: "th_r", color: REF, dash: [6, 4] },
-  { key: "real", label: "real", x: "x", y: "y", th: "th", color: REAL, dash: [] },
-  { key: "ident", label: "identified", x: "x_h", y: "y_h", th: "th_h", color: IDENT, dash: [] },
+  { key: "ref", label: "reference", x: "x_r", y: "y_r", th: "th_r", color: REF, dash: [6, 4], width: 3 },
+  { key: "ident", label: "identified", x: "x_h", y: "y_h", th: "th_h", color: IDENT, dash: [], width: 2.2 },
+  { key: "real", label: "real", x: "x", y: "y", th: "th", color: REAL, dash: [], width: 1.2 },
 ];
 
 function niceStep(span, target) {
@@ -128,7 +130,7 @@ export class XYPlot {
       const n = xs.length;
       if (n === 0) return;
       ctx.strokeStyle = t.color;
-      ctx.lineWidth = 1.6 * this.dpr;
+      ctx.lineWidth = t.width * this.dpr;
       ctx.setLineDash(t.dash.map((d) => d * this.dpr));
       ctx.beginPath();
       ctx.moveTo(px(xs[0]), py(ys[0]));
