@@ -21,7 +21,13 @@ from typing import Annotated, Any, Protocol
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from fastapi.responses import (
+    FileResponse,
+    HTMLResponse,
+    JSONResponse,
+    Response,
+    StreamingResponse,
+)
 from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocketDisconnect
 
@@ -320,16 +326,28 @@ def create_app(
     ) -> Response:
         try:
             if format == "csv":
-                from fastapi.responses import StreamingResponse
-
                 return StreamingResponse(
                     recs.csv_lines(recording_id),
                     media_type="text/csv",
                     headers={"Content-Disposition": f'attachment; filename="{recording_id}.csv"'},
                 )
             path = recs.path(recording_id)
+            size = path.stat().st_size
+            growing = any(r["id"] == recording_id and not r["complete"] for r in recs.list())
         except (KeyError, ValueError, FileNotFoundError):
             raise HTTPException(404, f"no recording {recording_id!r}") from None
+        if growing:
+            # still being written (or cut short): the bytes there are now, with their length.
+            # A FileResponse declares the size first and then sends what the file has grown
+            # to, which breaks the response mid-way.
+            return StreamingResponse(
+                _file_prefix(path, size),
+                media_type="application/octet-stream",
+                headers={
+                    "Content-Length": str(size),
+                    "Content-Disposition": f'attachment; filename="{path.name}"',
+                },
+            )
         return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
     # --- live telemetry ------------------------------------------------------------------------
@@ -359,6 +377,18 @@ def create_app(
             )
 
     return app
+
+
+def _file_prefix(path: Path, size: int, chunk: int = 1 << 16) -> Iterator[bytes]:
+    """The first ``size`` bytes of ``path``, in chunks (the file may grow meanwhile)."""
+    with path.open("rb") as f:
+        left = size
+        while left > 0:
+            data = f.read(min(chunk, left))
+            if not data:
+                return
+            left -= len(data)
+            yield data
 
 
 async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
