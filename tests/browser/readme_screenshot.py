@@ -71,12 +71,15 @@ def main() -> int:
                 run_until_moving(c, svc.url)
                 page.wait_for_timeout(11_000)
                 continue
-            if page.evaluate(WORST_IDENT_ERROR) < 3.0:
-                args.out.parent.mkdir(parents=True, exist_ok=True)
-                page.screenshot(path=str(args.out))
-                print(f"wrote {args.out}")
-                browser.close()
-                return 0
+            badge = page.text_content("#state-badge")
+            if badge == "RUNNING" and page.evaluate(WORST_IDENT_ERROR) < 3.0:
+                shot = page.screenshot()
+                if c.get("/api/status").json()["state"] == "RUNNING":  # still, after the shot
+                    args.out.parent.mkdir(parents=True, exist_ok=True)
+                    args.out.write_bytes(shot)
+                    print(f"wrote {args.out}")
+                    browser.close()
+                    return 0
             page.wait_for_timeout(1000)
         browser.close()
     print("no clean 10 s window in a minute; nothing written", file=sys.stderr)
