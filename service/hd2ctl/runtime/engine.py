@@ -223,9 +223,12 @@ class ControlEngine:
                     missing += 1
                 xhat = self.identifier.predict(u_j)  # eq. 22: (x(j-1), u(j-1 -> j))
             obs = self.identifier.observe(x_j)
+            error = obs.error
+            if missing:  # predicted across a gap: a multi-step error, not the one-step e(k)
+                xhat, error = _NAN, _NAN
             trained = int(obs.trained) + (taken.trained if taken else 0)
             missing += taken.missing if taken else 0
-            taken = _Taken(obs.x_used, xhat, obs.error, trained, missing, s.x)
+            taken = _Taken(obs.x_used, xhat, error, trained, missing, s.x)
             self._last_sample = s.seq
             if s.applied_command_seq >= 0:
                 self._last_applied = s.applied_command_seq
