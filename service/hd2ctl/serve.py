@@ -181,7 +181,7 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
     if config.service.viewer_port:
         from hd2ctl.viewer.scene import start_viewer
 
-        viewer = start_viewer(service.hub, config.service.viewer_port)
+        viewer = start_viewer(service.hub, config.service.viewer_port, host=config.service.host)
         stack.callback(viewer.stop)
         viewer_url = viewer.url(config.service.host)
     app = create_app(service, recordings=recordings, viewer_url=viewer_url)
