@@ -36,7 +36,7 @@ from hd2ctl.control.inverse_optimal import InverseOptimalController
 from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.identification.ekf import EkfParams
-from hd2ctl.link.monitor import LinkState
+from hd2ctl.link.monitor import LinkState, MonitorConfig
 from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
@@ -178,6 +178,11 @@ class ControlService:
                 key=key,
                 sample_period_s=self.T,
                 watchdog_s=config.robot.watchdog,
+                # LOST when the robot's watchdog stops its motors, whatever robot.watchdog is
+                monitor=MonitorConfig(
+                    lost_after_s=config.robot.watchdog,
+                    gap_degraded_s=min(MonitorConfig().gap_degraded_s, config.robot.watchdog),
+                ),
             )
         )
         self.counters = _Counters()

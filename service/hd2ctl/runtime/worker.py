@@ -89,7 +89,22 @@ def _snapshots(
         )
 
 
+def _realtime_below(prio: int) -> None:
+    """With service.realtime_priority set, this thread and every thread it starts (the
+    recorder's, the snapshots', the control thread until it raises itself to ``prio``) run
+    SCHED_FIFO one level below the control thread. They share the control thread's GIL: one
+    of them preempted by a busy API process while holding it delayed ticks by milliseconds
+    under HTTP and WebSocket load (docs/reliability.md, api_load)."""
+    if prio < 2:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+    except (PermissionError, AttributeError, OSError) as exc:
+        log.warning("could not set SCHED_FIFO %d for the control process (%s)", prio - 1, exc)
+
+
 def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
+    _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
     service.attach(_FrameSink(sender))
