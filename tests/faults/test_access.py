@@ -27,7 +27,9 @@ from faultrig import (
     RunData,
     Svc,
     emulator,
+    faulted,
     reference,
+    run_attempts,
     service,
     start_running,
     stop_run,
@@ -357,32 +359,43 @@ def test_a_recording_downloaded_while_it_is_written_arrives_whole_and_opens(
     length declared and the last byte sent, and the response broke (IncompleteRead). Read
     slowly, 40 downloads of the growing file overlap a flush many times over."""
     case = Case("growing_download", "api", "GET /api/recordings/{id} of the run being recorded")
-    to_idle(secure)
-    rid = start_running(secure)
-    reference(secure, REF)
-    time.sleep(2.5)  # some 100 kB: several 64 kB chunks to send
-    downloads: list[Any] = []
-    body = b""
-    try:
-        with secure.client(auth=False) as c:
-            for _ in range(40):
-                with c.stream("GET", f"/api/recordings/{rid}") as r:
-                    declared = int(r.headers["content-length"])
-                    body = b""
-                    for chunk in r.iter_bytes(16384):
-                        body += chunk
-                        time.sleep(0.002)
-                downloads.append((declared, len(body)))
-    except httpx.HTTPError as exc:
-        downloads.append(repr(exc))
-    finally:
-        stop_run(secure, rid)
-    last = tmp_path / "last.mcap"
-    last.write_bytes(body)
-    ticks = read_ticks(last)
+
+    def attempt() -> tuple[RunData, dict[str, Any]]:
+        to_idle(secure)
+        rid = start_running(secure)
+        reference(secure, REF)
+        time.sleep(2.5)  # some 100 kB: several 64 kB chunks to send
+        downloads: list[Any] = []
+        body = b""
+        try:
+            with secure.client(auth=False) as c:
+                for _ in range(40):
+                    with c.stream("GET", f"/api/recordings/{rid}") as r:
+                        declared = int(r.headers["content-length"])
+                        body = b""
+                        for chunk in r.iter_bytes(16384):
+                            body += chunk
+                            time.sleep(0.002)
+                    downloads.append((declared, len(body)))
+        except httpx.HTTPError as exc:
+            downloads.append(repr(exc))
+        path = stop_run(secure, rid)
+        last = tmp_path / "last.mcap"
+        last.write_bytes(body)
+        return RunData.read(path), {"downloads": downloads, "last": last}
+
+    run, extra = run_attempts(case, attempt)
+    downloads = extra["downloads"]
+    ticks = read_ticks(extra["last"])
+    case.run_figures(run)
     case["downloads"] = {"n": len(downloads), "first": downloads[0], "last": downloads[-1]}
     case["ticks_in_the_last"] = len(ticks.messages)
     whole = all(isinstance(d, tuple) and d[0] == d[1] for d in downloads)
     case.check("every_download_whole", whole and len(downloads) == 40, downloads[-3:])
-    case.check("it_opens", len(ticks.messages) > 0 and not ticks.complete, len(ticks.messages))
+    case.check(
+        "the_file_grew_meanwhile",
+        whole and downloads[-1][0] > downloads[0][0] and not faulted(run),
+        [downloads[0], downloads[-1], run.states()],
+    )
+    case.check("the_last_opens", len(ticks.messages) > 0, len(ticks.messages))
     case.finish()

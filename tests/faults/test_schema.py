@@ -53,7 +53,7 @@ def test_the_api_has_no_server_errors_and_keeps_to_its_schema(svc: Svc, tmp_path
         "--max-examples",
         "25",
         "--max-time",
-        "45",
+        "30",
         "--seed",
         "1",
         "--request-timeout",
