@@ -479,6 +479,7 @@ class Case:
             and figures["rmse_y"] < RMSE_XY_BOUND
             and figures["rmse_theta"] < RMSE_THETA_BOUND
         )
+        self.result.setdefault("tracking_asserted", []).append(label)
         self.check(
             f"{label}_bounded", ok, {k: figures[k] for k in ("rmse_x", "rmse_y", "rmse_theta")}
         )

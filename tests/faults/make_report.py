@@ -52,6 +52,8 @@ def _ms(v: float | None) -> str:
 
 
 def _did(r: dict[str, Any]) -> str:
+    if "did" in r:
+        return str(r["did"])
     moves = [t.replace("->", " → ") for t in r.get("transitions", []) if "IDLE (stop" not in t]
     if not moves and "transitions" in r:
         return "ran on (RUNNING until stopped)"
@@ -60,8 +62,10 @@ def _did(r: dict[str, Any]) -> str:
 
 def _robot(r: dict[str, Any]) -> str:
     trip = r.get("robot_trip")
-    if trip and trip.get("before_s") is not None:
+    if trip and "u_at_trip" in trip and trip.get("before_s") is not None:
         return f"watchdog tripped {_ms(trip['before_s'])} after the cut, 0 V"
+    if trip and "u" in trip and trip.get("before_s") is not None:
+        return f"watchdog tripped {_ms(trip['before_s'])} after the kill, 0 V"
     if "robot_after" in r:
         a = r["robot_after"]
         return f"u = {a['u_applied']}, stopped: {a['motors_stopped']}"
@@ -100,22 +104,26 @@ def _tracking(r: dict[str, Any]) -> str:
     t = r.get("tracking") or {}
     if not t.get("frames"):
         return "–"
-    return f"{_mm(t['rmse_x'])} / {_mm(t['rmse_y'])} / {_mm(t['rmse_theta'])}"
+    figures = f"{_mm(t['rmse_x'])} / {_mm(t['rmse_y'])} / {_mm(t['rmse_theta'])}"
+    return figures if "tracking" in r.get("tracking_asserted", []) else f"({figures})"
 
 
 def _result(r: dict[str, Any]) -> str:
     ok = "pass" if r.get("passed") else "**FAIL**"
     attempts = r.get("attempts") or []
-    stalls = sum(1 for a in attempts[:-1] if a.get("stall_before_fault_s"))
     if len(attempts) > 1:
-        ok += f" (attempt {len(attempts)}; {stalls} earlier faulted on a VM stall)"
+        why = [
+            "a VM stall" if a.get("stall_before_fault_s") else ", ".join(a["faults"]) or "?"
+            for a in attempts[:-1]
+        ]
+        ok += f" (attempt {len(attempts)}; before: {'; '.join(why)})"
     return ok
 
 
 def table(records: list[dict[str, Any]]) -> list[str]:
     out = [
         "| case | injected | service did | link seen | robot | recording | max abs(u) / limit "
-        "| RMSE x / y (mm) / θ (mrad) | loop p99 | result |",
+        "| RMSE x / y (mm) / θ (mrad), (not asserted) | loop p99 | result |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in records:
@@ -176,24 +184,32 @@ def details(records: list[dict[str, Any]]) -> list[str]:
         ]
     if "api_load" in by:
         r = by["api_load"]
-        out += ["", "`api_load`, three equal windows of one run (every tick's lateness):", ""]
-        out += ["| window | ticks | missed deadlines | lateness p50 | p99 | max |"]
-        out += ["| --- | --- | --- | --- | --- | --- |"]
+        out += [
+            "",
+            "`api_load`: unloaded and loaded segments alternate in one run (every tick's "
+            "lateness, pooled per kind; equal total time):",
+            "",
+            "| window | ticks | missed deadlines | lateness p50 | p99 | max |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
         for name, w in r.get("windows", {}).items():
             out.append(
-                f"| {name.replace('_', ' ')} | {w['ticks']} | {w['missed_deadlines']} | "
+                f"| {name} | {w['ticks']} | {w['missed_deadlines']} | "
                 f"{_us(w['lateness_p50_s'])} | {_ms(w['lateness_p99_s'])} | "
                 f"{_ms(w['lateness_max_s'])} |"
             )
+        segs = r.get("segments", [])
         ld = r.get("load", {})
         ratio = r.get("p99_ratio")
         out += [
             "",
-            f"p99 loaded / unloaded before = {ratio:.2f}" if ratio else "p99 ratio: –",
-            f"(asserted <= 1.20). REST: {ld.get('rest_codes')} in {ld.get('rest_burst_s')} s, "
-            f"latency p50 {_ms(ld.get('rest_latency_p50_s'))}, p99 "
-            f"{_ms(ld.get('rest_latency_p99_s'))}; WebSocket frames per client "
-            f"{ld.get('ws_frames_min')} (least) to {ld.get('ws_frames_median')} (median).",
+            (f"p99 loaded / unloaded = {ratio:.2f} (asserted <= 1.20). " if ratio else "")
+            + "p99 per segment, unloaded / loaded: "
+            + ", ".join(f"{_ms(g['unloaded_p99_s'])} / {_ms(g['loaded_p99_s'])}" for g in segs)
+            + f". REST: {ld.get('rest_codes')}, bursts of {ld.get('rest_burst_s')} s, latency "
+            f"p50 {_ms(ld.get('rest_latency_p50_s'))}, p99 {_ms(ld.get('rest_latency_p99_s'))}; "
+            f"WebSocket frames per client and segment {ld.get('ws_frames_min')} (least) to "
+            f"{ld.get('ws_frames_median')} (median).",
         ]
     crash = [by[c] for c in ("emulator_restart", "service_sigkill", "api_sigkill") if c in by]
     for r in crash:

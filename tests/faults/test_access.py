@@ -122,6 +122,10 @@ def test_writes_without_a_valid_token_get_401_and_change_nothing_while_estop_sta
         case.check("reset_with_the_token", ok.json().get("state") == "IDLE", ok.text)
         r = c.put("/api/gains", json={"delay": 7}, headers={"Authorization": f"Bearer {TOKEN}"})
         case.check("write_with_the_token", r.status_code == 200 and r.json()["delay"] == 7, r.text)
+        case["did"] = (
+            f"401 to all {sum(len(v) for v in answers.values())}, nothing changed; e-stop "
+            "without a token: STOPPED_BY_ESTOP; reset: 401 without, IDLE with the token"
+        )
         c.put(
             "/api/gains",
             json={"delay": before[1]["delay"]},
@@ -286,6 +290,11 @@ def test_the_link_is_signed_with_the_key_and_the_key_is_never_logged_returned_or
         "three_processes", len(pids) == 3, [c.replace("\0", " ")[:80] for c in cmdlines.values()]
     )
     case.check("secrets_nowhere", not found, sorted(found))
+    case["secrets_found"] = sorted(found)
+    case["did"] = (
+        f"ran signed; key and token in none of {len(bodies)} GET responses (MCAP and CSV "
+        f"included), the log, the {len(pids)} command lines"
+    )
     recorded = read_config(run.path) or {}
     masked = recorded.get("config", {})
     case.check(
@@ -334,6 +343,7 @@ def test_a_robot_with_another_key_never_moves(tmp_path: Path, name: str, service
         "motors_stopped": last["motors_stopped"],
     }
     case["service"] = {"start_answers": starts, "link_state": link["state"]}
+    case["did"] = f"start refused {starts}; link {link['state']}"
     case.check("start_refused", all(s == 409 for s in starts), starts)
     case.check(
         "robot_never_moved",

@@ -187,6 +187,7 @@ def test_the_service_killed_mid_run_leaves_a_readable_recording_and_a_stopped_ro
             kill_group(svc.proc)
     case["robot_trip"] = trip
     case["last_frame_seen"] = last_seen
+    case["did"] = "killed while RUNNING (both processes at once: no zero-volt command sent)"
     case.check(
         "robot_stopped_within_watchdog",
         trip["before_s"] is not None
@@ -242,6 +243,7 @@ def test_the_api_process_killed_alone_stops_the_control_process_and_the_motors(
             if _alive(control_pid):
                 os.kill(control_pid, signal.SIGKILL)
             kill_group(svc.proc)
+    case["did"] = "the control process saw its parent gone, sent zero volts and stopped"
     case["robot_after"] = {k: robot[k] for k in ("motors_stopped", "watchdog_tripped")}
     case["robot_after"]["u_applied"] = robot["firmware"]["u_applied"]
     case.check(

@@ -4,10 +4,11 @@
   controller asks;
 * the acceleration limit on reference changes (reference.a_max, alpha_max): a step in the
   setpoint reaches the reference robot as a ramp;
-* the numeric-fault guard: an identifier made to diverge (EKF parameters within their
-  documented bounds, but wild) gives zero volts and FAULT;
 * the deadline-miss storm guard: the control process denied the CPU (SIGSTOP/SIGCONT every
-  6 ms, as a starved machine would) gives FAULT.
+  6 ms, as a starved machine would) gives FAULT;
+* the numeric-fault guard: an identifier made to diverge (EKF parameters within their
+  documented bounds, but wild) gives zero volts and FAULT (last: the identifier it leaves,
+  fresh after the reset, can diverge once more in the next run's first seconds).
 
 One emulator and one service for the module. docs/reliability.md has the results.
 """
@@ -127,6 +128,50 @@ def test_a_step_in_the_setpoint_reaches_the_reference_robot_as_a_ramp(rig: Rig) 
     case.finish()
 
 
+def test_a_control_process_denied_the_cpu_faults_on_a_deadline_miss_storm(rig: Rig) -> None:
+    stop_s, run_s, seconds = 0.006, 0.006, 2.0
+    case = Case(
+        "deadline_storm",
+        "guards",
+        f"control process SIGSTOPped {stop_s * 1e3:g} ms, resumed {run_s * 1e3:g} ms, for "
+        f"{seconds:g} s (storm_misses 50 in storm_window 1 s)",
+    )
+
+    def during(emu: Emu, svc: Svc) -> dict[str, Any]:
+        time.sleep(1.0)
+        st = svc.status()
+        before = st["state"] != "RUNNING"
+        pid = st["control_pid"]
+        cycles = 0
+        t_end = time.monotonic() + seconds
+        try:
+            while time.monotonic() < t_end:
+                os.kill(pid, signal.SIGSTOP)
+                time.sleep(stop_s)
+                os.kill(pid, signal.SIGCONT)
+                time.sleep(run_s)
+                cycles += 1
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        time.sleep(0.5)
+        return {"fault_before_injection": before, "cycles": cycles}
+
+    run, extra = impaired_run(
+        rig, case, lambda emu: None, during=during, accept=expect_fault("deadline-miss storm")
+    )
+    case.result.update(extra)
+    case.run_figures(run, u_limit=U_LIMIT)
+    reasons = run.fault_reasons()
+    case.check("storm_fault", faulted(run) and "deadline-miss storm" in reasons[0], reasons)
+    after = [f for f in run.ticks if f["state"] == "FAULT"]
+    case.check(
+        "zero_volts_after_the_fault",
+        bool(after) and all(f["u"] == [0.0, 0.0] for f in after),
+        len(after),
+    )
+    case.finish()
+
+
 def test_an_identifier_driven_to_diverge_gives_zero_volts_and_a_numeric_fault(rig: Rig) -> None:
     wild = {"ekf": {"p0": 10000, "q": 1000, "r": 1e-300, "eta": 10}}
     case = Case(
@@ -170,48 +215,4 @@ def test_an_identifier_driven_to_diverge_gives_zero_volts_and_a_numeric_fault(ri
         len(after),
     )
     case.check("robot_at_zero_volts", extra["robot_u_after"] == [0.0, 0.0], extra["robot_u_after"])
-    case.finish()
-
-
-def test_a_control_process_denied_the_cpu_faults_on_a_deadline_miss_storm(rig: Rig) -> None:
-    stop_s, run_s, seconds = 0.006, 0.006, 2.0
-    case = Case(
-        "deadline_storm",
-        "guards",
-        f"control process SIGSTOPped {stop_s * 1e3:g} ms, resumed {run_s * 1e3:g} ms, for "
-        f"{seconds:g} s (storm_misses 50 in storm_window 1 s)",
-    )
-
-    def during(emu: Emu, svc: Svc) -> dict[str, Any]:
-        time.sleep(1.0)
-        st = svc.status()
-        before = st["state"] != "RUNNING"
-        pid = st["control_pid"]
-        cycles = 0
-        t_end = time.monotonic() + seconds
-        try:
-            while time.monotonic() < t_end:
-                os.kill(pid, signal.SIGSTOP)
-                time.sleep(stop_s)
-                os.kill(pid, signal.SIGCONT)
-                time.sleep(run_s)
-                cycles += 1
-        finally:
-            os.kill(pid, signal.SIGCONT)
-        time.sleep(0.5)
-        return {"fault_before_injection": before, "cycles": cycles}
-
-    run, extra = impaired_run(
-        rig, case, lambda emu: None, during=during, accept=expect_fault("deadline-miss storm")
-    )
-    case.result.update(extra)
-    case.run_figures(run, u_limit=U_LIMIT)
-    reasons = run.fault_reasons()
-    case.check("storm_fault", faulted(run) and "deadline-miss storm" in reasons[0], reasons)
-    after = [f for f in run.ticks if f["state"] == "FAULT"]
-    case.check(
-        "zero_volts_after_the_fault",
-        bool(after) and all(f["u"] == [0.0, 0.0] for f in after),
-        len(after),
-    )
     case.finish()
