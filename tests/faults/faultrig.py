@@ -14,6 +14,7 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -116,7 +117,7 @@ def start_emulator(
     """``hd2ctl emulate`` on ``port`` (0 = any free); ``rt``: run it SCHED_FIFO at that
     priority (the robot's firmware has a processor of its own; on this shared VM the
     emulator would otherwise compete with everything else for the two cores)."""
-    prefix = ["chrt", "-f", str(rt)] if rt else []
+    prefix = ["chrt", "-f", str(rt)] if rt and shutil.which("chrt") else []
     proc = subprocess.Popen(
         [
             *prefix,

@@ -52,6 +52,11 @@ def _ms(v: float | None) -> str:
 
 
 def _did(r: dict[str, Any]) -> str:
+    text = _did_text(r)
+    return f"{text}; {r['note']}" if r.get("note") else text
+
+
+def _did_text(r: dict[str, Any]) -> str:
     if "did" in r:
         return str(r["did"])
     moves = [t.replace("->", " → ") for t in r.get("transitions", []) if "IDLE (stop" not in t]

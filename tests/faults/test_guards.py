@@ -105,7 +105,7 @@ def test_a_step_in_the_setpoint_reaches_the_reference_robot_as_a_ramp(rig: Rig) 
         alpha_max=ALPHA_MAX,
     )
     ref = {"mode": "constant", "v": 0.8, "omega": 2.0}
-    run, extra = impaired_run(rig, case, lambda emu: None, seconds=2.0, ref=ref, accept=ANY)
+    run, extra = impaired_run(rig, case, lambda emu: None, seconds=2.0, ref=ref)
     case.result.update(extra)
     case.run_figures(run, u_limit=U_LIMIT)
     worst_a = worst_alpha = 0.0

@@ -1,5 +1,5 @@
 """Load on the API while the robot runs: 50 WebSocket clients at the dashboard's rate and
-1,000 REST requests (in three bursts). The control loop runs in a process of its own
+1,000 REST requests (in five bursts). The control loop runs in a process of its own
 (runtime/worker.py), so this load must not reach its timing.
 
 Measured from the recording, i.e. from every tick's own ``loop.lateness_s``, over unloaded
@@ -38,7 +38,7 @@ CLIENTS = 50
 REQUESTS = 1000
 CONCURRENCY = 25
 SEGMENT_S = 4.0
-CYCLES = 3
+CYCLES = 5
 WATCHDOG_S = 0.5
 REF = {"mode": "constant", "v": 0.3, "omega": 0.3}
 PATHS = [

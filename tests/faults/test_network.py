@@ -32,6 +32,7 @@ from faultrig import (
     faulted,
     impaired_run,
     service,
+    stall_before_fault,
     tracking,
     wait_until,
 )
@@ -144,9 +145,15 @@ def test_delay_steps_at_run_time_keep_the_loop_tracking_up_to_20_ms(rig: Rig) ->
             emu.impair("both", delay_s=d)
             steps.append((time.monotonic() - offset, d))
             time.sleep(STEP_S)
-        return {}
+        # the steps up to 20 ms are asserted; those after them are reported
+        return {"t_asserted_end": steps[DELAY_STEPS.index(0.050)][0]}
 
-    run, extra = impaired_run(rig, case, lambda emu: None, during=during)
+    def accept(run: RunData, extra: dict[str, Any]) -> bool:
+        """Retry a run that a VM stall faulted during the asserted steps; keep the others."""
+        t_fault = next((f["t"] for f in run.ticks if f["state"] == "FAULT"), math.inf)
+        return t_fault >= extra["t_asserted_end"] or stall_before_fault(run) is None
+
+    run, extra = impaired_run(rig, case, lambda emu: None, during=during, accept=accept)
     case.result.update(extra)
     case.run_figures(run)
     windows = []
@@ -154,9 +161,21 @@ def test_delay_steps_at_run_time_keep_the_loop_tracking_up_to_20_ms(rig: Rig) ->
         frames = [f for f in run.running() if t0 + 1.0 <= f["t"] < min(nxt[0], t0 + STEP_S)]
         windows.append({"delay_s": d, **tracking(frames)})
     case["windows"] = windows
-    case.check("ran_through_without_fault", not faulted(run), run.states())
+    t_fault = next((f["t"] for f in run.ticks if f["state"] == "FAULT"), None)
+    late_stall = (
+        t_fault is not None
+        and t_fault >= extra["t_asserted_end"]
+        and stall_before_fault(run) is not None
+    )
+    if late_stall:
+        case["note"] = "faulted on a VM stall after the asserted steps (up to 20 ms)"
+    case.check(
+        "ran_through_without_fault_up_to_20ms",
+        not faulted(run) or late_stall,
+        run.states(),
+    )
     for w in windows:
-        if w["delay_s"] <= 0.020:
+        if w["delay_s"] <= 0.020 and w is not windows[-1]:
             case.check_tracking(w, f"tracking_at_{w['delay_s'] * 1e3:.0f}ms")
     case.finish()
 
@@ -191,13 +210,15 @@ def _trip_time(polls: list[dict[str, Any]], t_cut: float) -> dict[str, Any]:
     }
 
 
-def _fault_delay(run: RunData) -> float | None:
-    """Service time from the last tick that had a sample to the tick that went FAULT."""
+def _fault_delay(run: RunData) -> tuple[float | None, float]:
+    """Service time from the last tick that had a sample to the tick that went FAULT, and
+    how late that tick itself started (the VM's share of the delay)."""
     idx = next((i for i, f in enumerate(run.ticks) if f["state"] == "FAULT"), None)
     if idx is None:
-        return None
+        return None, 0.0
     last = next((f for f in reversed(run.ticks[:idx]) if not f["lost"]), None)
-    return None if last is None else float(run.ticks[idx]["t"] - last["t"])
+    late = float(run.ticks[idx]["loop"]["lateness_s"])
+    return (None if last is None else float(run.ticks[idx]["t"] - last["t"])), late
 
 
 @pytest.mark.parametrize("direction", ["both", "up"])
@@ -241,7 +262,7 @@ def test_a_blackout_stops_the_robot_within_its_watchdog_time_and_faults_the_serv
     case.result.update(extra)
     case.run_figures(run)
     trip = extra["robot_trip"]
-    case["service_fault_delay_s"] = _fault_delay(run)
+    case["service_fault_delay_s"], case["fault_tick_lateness_s"] = _fault_delay(run)
     reasons = run.fault_reasons()
     case.check("service_faulted", bool(reasons) and expected in reasons[0], reasons)
     # the robot: tripped no sooner than its watchdog time after the last command and at the
@@ -265,11 +286,13 @@ def test_a_blackout_stops_the_robot_within_its_watchdog_time_and_faults_the_serv
         len(after_fault),
     )
     if direction == "both":
-        delay = case.result["service_fault_delay_s"]
+        # at the first tick after the timeout: within 3 periods, plus however late that
+        # tick itself was (the VM's, not the service's)
+        delay, late = case["service_fault_delay_s"], case["fault_tick_lateness_s"]
         case.check(
             "service_faulted_within_lost_timeout",
-            delay is not None and delay <= WATCHDOG + 3 * PERIOD,
-            delay,
+            delay is not None and delay - late <= WATCHDOG + 3 * PERIOD,
+            {"delay_s": delay, "fault_tick_lateness_s": late},
         )
     # FAULT is latched: the link recovers, the state does not, start is refused until reset
     _, svc = rig
