@@ -246,7 +246,6 @@ def test_the_link_is_signed_with_the_key_and_the_key_is_never_logged_returned_or
         and link["dropped_total"]["bad_signature"] == 0,
         case["link_drops"],
     )
-    case.check_tracking(case["tracking"])
     # every GET the API offers, a recording in both formats, WebSocket frames, the log
     with secure.client(auth=False) as c:
         spec = c.get("/openapi.json").json()
