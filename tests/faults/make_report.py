@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -57,6 +58,9 @@ def _did(r: dict[str, Any]) -> str:
 
 
 def _did_text(r: dict[str, Any]) -> str:
+    if r["case"] == "schemathesis":  # its summary line: "N generated, N passed"
+        lines = [ln for ln in r.get("summary", []) if re.match(r"^\d+ generated", ln)]
+        return f"{'; '.join(lines) or '?'}; exit code {r.get('exit_code')}"
     if "did" in r:
         return str(r["did"])
     moves = [t.replace("->", " → ") for t in r.get("transitions", []) if "IDLE (stop" not in t]
@@ -154,7 +158,11 @@ def details(records: list[dict[str, Any]]) -> list[str]:
     out: list[str] = []
     by = {r["case"]: r for r in records}
     if "delay_steps" in by:
-        out += ["", "Delay steps (one run, RMSE per step after 1 s of settling):", ""]
+        out += [
+            "",
+            "Delay steps (one run, RMSE per step after 1 s of settling; asserted up to 20 ms):",
+            "",
+        ]
         out += ["| one-way delay | frames | RMSE x / y (mm) / θ (mrad) | loop p99 |"]
         out += ["| --- | --- | --- | --- |"]
         for w in by["delay_steps"].get("windows", []):

@@ -10,6 +10,7 @@ and bounded (``--max-examples``, ``--max-time``) to stay under a minute.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -69,7 +70,7 @@ def test_the_api_has_no_server_errors_and_keeps_to_its_schema(svc: Svc, tmp_path
         line.strip() for line in out.splitlines() if "generated" in line or "Failures" in line
     ]
     case["summary"] = summary
-    case["did"] = "; ".join(ln for ln in summary if "generated" in ln) or "–"
+    case["did"] = "; ".join(ln for ln in summary if re.match(r"^\d+ generated", ln)) or "–"
     case["exit_code"] = proc.returncode
     if report.is_file():
         data = json.loads(report.read_text())
