@@ -64,7 +64,9 @@ def test_the_api_has_no_server_errors_and_keeps_to_its_schema(svc: Svc, tmp_path
         "--report-json-path",
         str(report),
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=120, check=False, cwd=tmp_path
+    )  # its cache goes to tmp_path, not the working tree
     out = proc.stdout + proc.stderr
     summary = [
         line.strip() for line in out.splitlines() if "generated" in line or "Failures" in line
