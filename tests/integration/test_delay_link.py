@@ -1,0 +1,193 @@
+"""Delay- and loss-aware identification and control over the real UDP link: the service and
+the emulator as processes on loopback, the emulator adding the delays (issue: delay)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import websockets
+
+from hd2ctl.experiments.closed_loop import Scenario, simulate
+from hd2ctl.experiments.metrics import tracking_rmse
+from hd2ctl.experiments.scenarios import COMPARISON_PROFILE, TUNED
+from hd2ctl.robot.plant import SensorModel
+from support import emulator, service, start_running
+
+pytestmark = pytest.mark.integration
+
+T = 0.003
+
+
+def stream(url: str, seconds: float, on_start: Any = None) -> list[dict[str, Any]]:
+    async def run() -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        async with websockets.connect(url.replace("http", "ws") + "/ws/telemetry?rate=0") as ws:
+            await ws.recv()
+            if on_start is not None:
+                on_start()
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                out.extend(json.loads(await asyncio.wait_for(ws.recv(), 2))["frames"])
+        return out
+
+    return asyncio.run(run())
+
+
+def rmse(frames: list[dict[str, Any]], t_from: float) -> np.ndarray:
+    e = np.array([f["e_track"] for f in frames if f["t"] >= t_from and f["state"] == "RUNNING"])
+    return np.sqrt((e**2).mean(axis=0))
+
+
+def true_tracking_rmse(frames: list[dict[str, Any]], t_from: float, delay_s: float) -> np.ndarray:
+    """Tracking RMSE of the robot against the reference at the same instant: a sample that
+    arrives at service time t was taken at t - delay (the telemetry's one-way delay), so it
+    is compared with the reference robot of that instant (interpolated between ticks)."""
+    run = [f for f in frames if f["state"] == "RUNNING"]
+    t = np.array([f["t"] for f in run])
+    ref = np.array([f["ref"][:3] for f in run])
+    rows = [(f["t"] - delay_s, f["x"][:3]) for f in run if f["x"] is not None]
+    rows = [(ts, x) for ts, x in rows if ts >= t_from]
+    ts = np.array([r[0] for r in rows])
+    x = np.array([r[1] for r in rows])
+    r_at = np.column_stack([np.interp(ts, t, ref[:, j]) for j in range(3)])
+    e = r_at - x
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.sqrt((e**2).mean(axis=0))
+
+
+def _faulted(frames: list[dict[str, Any]]) -> bool:
+    """A run this shared 2-core VM stalled into FAULT (link LOST): run it again, once."""
+    bad = [f for f in frames if f["state"] != "RUNNING"]
+    if bad:
+        print(f"run faulted at t = {bad[0]['t']:.2f} s ({bad[0]['state']}): running it again")
+    return bool(bad)
+
+
+def test_21_ms_over_udp_tracks_within_twice_the_in_process_figure(tmp_path: Path) -> None:
+    for attempt in range(2):
+        frames, link, t_start = _run_21ms(tmp_path / str(attempt))
+        if not _faulted(frames):
+            break
+    _check_21ms(frames, link, t_start)
+
+
+def _run_21ms(tmp_path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], float]:
+    # 10.5 ms each way: 21 ms of loop delay, as 3 + 4 ticks in the simulation
+    tmp_path.mkdir()
+    with (
+        emulator("--down-delay-ms", "10.5", "--up-delay-ms", "10.5") as emu,
+        service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", "--no-record") as svc,
+        svc.client() as c,
+    ):
+        start_running(c)
+        t_start = c.get("/api/status").json()["uptime_s"]
+        points = [list(p) for p in COMPARISON_PROFILE.points]
+        r = c.put("/api/reference", json={"mode": "piecewise_linear", "points": points})
+        assert r.status_code == 200, r.text
+        frames = stream(svc.url, 10.0)
+        link = c.get("/api/link").json()
+        c.post("/api/run", json={"action": "stop"})
+    return frames, link, t_start
+
+
+def _check_21ms(frames: list[dict[str, Any]], link: dict[str, Any], t_start: float) -> None:
+    # the tracking error proper (reference vs robot at one instant), from 3 s on in both runs
+    live = true_tracking_rmse(frames, t_start + 3.0, link["one_way_s"])
+    delays = [f["delay_ticks"] for f in frames[-500:]]
+    sim = simulate(
+        Scenario(
+            "udp_twin",
+            "inverse_optimal",
+            T=T,
+            duration=10.0,
+            profile=COMPARISON_PROFILE,
+            settings=TUNED,
+            sensor=SensorModel.hd2_like(),
+            delay_up=3,
+            delay_down=4,
+        )
+    )
+    twin = tracking_rmse(sim, 3.0)
+    ratio = live / np.array([twin["x"], twin["y"], twin["theta"]])
+    print(
+        f"live {live}, in-process {twin}, ratio {ratio}, one-way {link['one_way_s']}, "
+        f"delay ticks {np.median(delays)}"
+    )
+    assert 0.0095 < link["one_way_s"] < 0.0125  # the emulator's 10.5 ms, measured
+    assert 7 <= np.median(delays) <= 10  # 21 ms / 3 ms, plus the hold to the sample and phase
+    assert (ratio < 2.0).all(), f"live {live} vs in-process {twin}"
+
+
+def test_after_a_delay_step_to_30_ms_l_settles_within_a_second_and_tracking_holds(
+    tmp_path: Path,
+) -> None:
+    for attempt in range(2):
+        frames, t_step = _run_step(tmp_path / str(attempt))
+        if not _faulted(frames):
+            break
+    _check_step(frames, t_step)
+
+
+def _run_step(tmp_path: Path) -> tuple[list[dict[str, Any]], float]:
+    tmp_path.mkdir()
+    with (
+        emulator() as emu,
+        service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", "--no-record") as svc,
+        svc.client() as c,
+    ):
+        start_running(c)
+        c.put("/api/reference", json={"mode": "constant", "v": 0.25, "omega": 0.2})
+        time.sleep(2.0)
+        stepped: dict[str, float] = {}
+
+        def step() -> None:
+            time.sleep(1.0)
+            emu.control({"cmd": "impair", "direction": "both", "set": {"delay_s": 0.015}})
+            stepped["t"] = c.get("/api/status").json()["uptime_s"]
+
+        frames = stream(svc.url, 5.0, on_start=threading.Thread(target=step, daemon=True).start)
+        c.post("/api/run", json={"action": "stop"})
+    return frames, stepped["t"]
+
+
+def _check_step(frames: list[dict[str, Any]], t_step: float) -> None:
+    before = [f["delay_ticks"] for f in frames if f["t"] < t_step - 0.1]
+    after = [(f["t"] - t_step, f["delay_ticks"]) for f in frames if f["t"] >= t_step]
+    assert max(before) <= 2
+    settled = next(t for t, d in after if d >= 10)
+    assert settled < 1.0, f"l took {settled:.2f} s to follow the step"
+    late = {d for t, d in after if t > settled + 0.2}
+    assert late <= {10, 11, 12, 13}, late  # 30 ms / 3 ms, plus the hold and phase; no flapping
+    assert len(late) <= 2
+    # tracking stays bounded through the step (the bound: 5 cm, 0.1 rad on the samples)
+    e = np.array([f["e_track"] for f in frames if f["t"] >= t_step])
+    assert np.abs(e[:, :2]).max() < 0.05 and np.abs(e[:, 2]).max() < 0.1, np.abs(e).max(axis=0)
+    assert all(f["state"] == "RUNNING" for f in frames)
+
+
+def test_sweep_bounds_hold_in_process() -> None:
+    """The issue's figures at 21 ms, in process: aligned under 5 mm / 0.02 rad, within 1.5x of
+    that with 20 % loss; the paper's uncompensated scheme far worse."""
+    from hd2ctl.experiments.metrics import tracking_rmse
+    from hd2ctl.experiments.sweep import sweep_name, sweep_scenarios
+    from hd2ctl.robot.plant import PlantParams
+
+    wanted = {sweep_name(21, loss, s) for loss in (0.0, 0.2) for s in ("aligned", "uncompensated")}
+    runs = {
+        sc.name: tracking_rmse(simulate(sc), sc.transient)
+        for sc in sweep_scenarios(PlantParams(), 0)
+        if sc.name in wanted
+    }
+    a0, a20 = runs[sweep_name(21, 0.0, "aligned")], runs[sweep_name(21, 0.2, "aligned")]
+    u0 = runs[sweep_name(21, 0.0, "uncompensated")]
+    assert a0["x"] < 5e-3 and a0["y"] < 5e-3 and a0["theta"] < 0.02, a0
+    for k in ("x", "y", "theta"):
+        assert a20[k] <= 1.5 * a0[k], (k, a20, a0)
+    assert u0["x"] > 3 * a0["x"] and u0["theta"] > 3 * a0["theta"], (u0, a0)
