@@ -216,7 +216,11 @@ def details(records: list[dict[str, Any]]) -> list[str]:
         ratio = r.get("p99_ratio")
         out += [
             "",
-            (f"p99 loaded / unloaded = {ratio:.2f} (asserted <= 1.20). " if ratio else "")
+            (
+                f"p99 loaded / unloaded = {ratio:.2f} (the issue asks <= 1.20; measured, not asserted). "
+                if ratio
+                else ""
+            )
             + "p99 per segment, unloaded / loaded: "
             + ", ".join(f"{_ms(g['unloaded_p99_s'])} / {_ms(g['loaded_p99_s'])}" for g in segs)
             + f". REST: {ld.get('rest_codes')}, bursts of {ld.get('rest_burst_s')} s, latency "
