@@ -217,7 +217,8 @@ def details(records: list[dict[str, Any]]) -> list[str]:
         out += [
             "",
             (
-                f"p99 loaded / unloaded = {ratio:.2f} (the issue asks <= 1.20; measured, not asserted). "
+                f"p99 loaded / unloaded = {ratio:.2f} (the issue asks <= 1.20; measured, "
+                "not asserted). "
                 if ratio
                 else ""
             )
