@@ -74,6 +74,42 @@ def clients_thread(url: str, n: int, stop: threading.Event, counts: list[int]) -
     return th
 
 
+_BARE_LOOP = """
+import sys, time
+T, n = float(sys.argv[1]), int(sys.argv[2])
+lat = []
+t0 = time.perf_counter()
+for k in range(1, n + 1):
+    d = t0 + k * T
+    while True:
+        now = time.perf_counter()
+        if now >= d:
+            break
+        if d - now > 2e-4:
+            time.sleep(d - now - 2e-4)
+    lat.append(time.perf_counter() - d)
+lat.sort()
+late = sum(1 for x in lat if x >= T)
+print(lat[n // 2], lat[int(0.99 * n)], lat[-1], late / n)
+"""
+
+
+def bare_loop(period: float, seconds: float) -> tuple[float, float, float, float]:
+    """The machine's own floor: a bare Python sleep-then-spin loop, nothing else, in a process
+    of its own (median, p99, max lateness in s; the fraction of periods a whole period late)."""
+    import subprocess
+
+    n = int(seconds / period)
+    out = subprocess.run(
+        [sys.executable, "-c", _BARE_LOOP, str(period), str(n)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    med, p99, top, late = (float(v) for v in out)
+    return med, p99, top, late
+
+
 def run_case(period: float, n_clients: int, seconds: float) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp, service(Path(tmp), "--period", str(period)) as svc:
         c = httpx.Client(base_url=svc.url, timeout=5)
@@ -125,6 +161,13 @@ def main() -> None:
     print(f"machine: {machine()}; load average before: {os.getloadavg()}")
     results = []
     for period in args.periods:
+        med, p99, top, late = bare_loop(period, 20.0)
+        print(
+            f"T={period * 1e3:.0f} ms bare Python sleep+spin loop, 20 s (the machine's floor): "
+            f"lateness median={med * 1e6:.0f} us p99={p99 * 1e6:.0f} us max={top * 1e3:.1f} ms "
+            f"late by a period or more: {late * 100:.2f} %",
+            flush=True,
+        )
         for n in (0, args.clients):
             r = run_case(period, n, args.seconds)
             results.append(r)
