@@ -67,6 +67,7 @@ class LinkState(StrEnum):
 
 
 _RANK: Final = {LinkState.OK: 0, LinkState.DEGRADED: 1, LinkState.LOST: 2}
+_ONE_WAY_REFRESH_S: Final = 0.05
 
 
 class Arrival(StrEnum):
@@ -263,7 +264,7 @@ class LinkMonitor:
         self._rtt: deque[tuple[float, float]] = deque(maxlen=n)
         self._rtt_above = 0  # samples in the window above rtt_degraded_s
         self._rtt_last: float | None = None
-        self._rtt_median_cache: tuple[int, float | None] = (-1, None)
+        self._rtt_median_cache: tuple[float, float | None] = (0.0, None)  # (computed at, s)
         self._rtt_count = 0
         # ages at ticks
         self._ages: deque[tuple[float, float]] = deque(maxlen=n)
@@ -372,7 +373,7 @@ class LinkMonitor:
             self._stale_tick_run += 1
             self._max_stale_run = max(self._max_stale_run, self._stale_tick_run)
         if self._last_arrival is not None:
-            age = now - self._last_arrival + (self._one_way() or 0.0)
+            age = now - self._last_arrival + (self._one_way(now) or 0.0)
             self._age_last = age
             self._ages.append((now, age))
         return self.update(now)
@@ -448,14 +449,16 @@ class LinkMonitor:
         while self._ages and self._ages[0][0] < horizon:
             self._ages.popleft()
 
-    def _one_way(self) -> float | None:
+    def _one_way(self, now: float) -> float | None:
+        """Median RTT / 2 over the window, recomputed at most every 50 ms: the median of a
+        few hundred samples costs ~0.3 ms, too much for every tick of a 3 ms loop."""
         if not self._rtt:
             return None
-        count, median = self._rtt_median_cache
-        if count != self._rtt_count:  # recompute at most once per new sample
+        t_cached, median = self._rtt_median_cache
+        if median is None or now - t_cached >= _ONE_WAY_REFRESH_S or now < t_cached:
             median = float(np.median(np.fromiter((v for _, v in self._rtt), dtype=np.float64)))
-            self._rtt_median_cache = (self._rtt_count, median)
-        return None if median is None else 0.5 * median
+            self._rtt_median_cache = (now, median)
+        return 0.5 * median
 
     # ------------------------------------------------------------------ state
 
@@ -545,7 +548,7 @@ class LinkMonitor:
         rtt = _percentiles(self._rtt)
         ages = _percentiles(self._ages)
         bursts_win = [g for _, g in self._burst_win]
-        one_way = self._one_way()
+        one_way = self._one_way(now)
         return LinkSnapshot(
             t=now,
             state=state,
