@@ -12,7 +12,8 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-from collections.abc import Mapping
+import time
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from hd2ctl.runtime.service import Event
 log = logging.getLogger(__name__)
 
 TAIL_S = 1.0  # recorded after leaving RUNNING
+POLL_S = 0.01  # the feed thread looks at its queue this often
 
 
 class RecordingFeed:
@@ -42,12 +44,22 @@ class RecordingFeed:
         self._queue.put(("event", {"t": event.t, "kind": event.kind, **event.detail}))
 
     # --- the feed's thread ------------------------------------------------------------------
+    def _items(self) -> Iterator[tuple[str, Any] | None]:
+        """Everything queued, polled every 10 ms: a blocking get() would wake this thread
+        (and hand it the GIL) on every tick the loop puts."""
+        while True:
+            time.sleep(POLL_S)
+            while True:
+                try:
+                    yield self._queue.get_nowait()
+                except queue.Empty:
+                    break
+
     def _main(self) -> None:
         rec = self.recorder
         recording = False
         left_running_at: float | None = None
-        while True:
-            item = self._queue.get()
+        for item in self._items():
             if item is None:
                 break
             kind, data = item

@@ -9,10 +9,13 @@ can never slow the loop. The frame schema is documented in docs/api.md ("Telemet
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from itertools import islice
 from typing import Any
+
+import numpy as np
 
 Frame = dict[str, Any]
 
@@ -54,8 +57,8 @@ class TelemetryHub:
 
 def rounded(values: Any, digits: int = 9) -> list[float | None]:
     """A list of floats rounded for the wire (NaN and inf as None: JSON has neither)."""
-    out: list[float | None] = []
-    for v in values:
-        f = float(v)
-        out.append(round(f, digits) if f == f and abs(f) != float("inf") else None)
-    return out
+    inf = math.inf
+    return [
+        round(v, digits) if v == v and v != inf and v != -inf else None
+        for v in np.asarray(values, dtype=np.float64).tolist()
+    ]
