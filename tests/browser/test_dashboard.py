@@ -300,7 +300,7 @@ def test_estop_button_stops_the_robot(dashboard: Dashboard, api: httpx.Client) -
     wait_state_badge(dashboard, "STOPPED_BY_ESTOP")
     status = api.get("/api/status").json()
     assert status["state"] == "STOPPED_BY_ESTOP"
-    assert "e-stop" in dashboard.text("#state-reason")
+    wait_text(dashboard, "#state-reason", "e-stop")  # the reason comes with the next status poll
     frames = read_frames(dashboard.base_url, 0.5)
     assert frames and all(f["u"] == [0, 0] for f in frames)
     assert all(f["state"] == "STOPPED_BY_ESTOP" for f in frames)
