@@ -222,10 +222,20 @@ async def test_blackout_longer_than_the_watchdog_loses_the_link_stops_the_motors
     lost = [c.t for c in history if c.new is LinkState.LOST and c.t > t_blackout]
     assert lost, history
     latency = lost[0] - t_blackout
-    print(f"LOST {latency * 1e3:.1f} ms after the blackout started; history {history}")
-    # Not before the watchdog time (less the tick or so by which the last telemetry can
-    # precede the request), and within 3 ticks after it.
-    assert WATCHDOG - 4 * TICK <= latency <= WATCHDOG + 3 * TICK, history
+    # LOST is declared when the newest telemetry is older than lost_after_s: measured from the
+    # last telemetry the driver read before it (a stall of the shared VM just before the
+    # blackout request would otherwise move the start; CI once saw LOST 3 ms "after" it).
+    last_rx = max(t for t, _ in seen.flags if t <= lost[0])
+    silence = lost[0] - last_rx
+    print(f"LOST {latency * 1e3:.1f} ms after the blackout started, {silence * 1e3:.1f} ms "
+          f"after the last telemetry; history {history}")  # fmt: skip
+    # Not before the watchdog time (less the tick by which a read can follow the arrival),
+    # and at the first tick after it: at the driver's tick before, it was not yet due. (The
+    # driver itself can be late on this VM, so "within n ms" would test the VM, not the link.)
+    t_prev = max(t for t, _ in seen.states if t < lost[0])
+    print(f"the tick before: {(t_prev - last_rx) * 1e3:.1f} ms of silence")
+    assert silence >= WATCHDOG - TICK, history
+    assert t_prev - last_rx < WATCHDOG, history
     assert during["motors_stopped"] and during["watchdog_tripped"], during
     assert during["firmware"]["u_applied"] == [0.0, 0.0]
     # The telemetry after the blackout reports the stopped interval, then motors running.
