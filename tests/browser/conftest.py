@@ -54,6 +54,11 @@ class _Starting:
             self._cm.__exit__(None, None, None)
 
 
+# A 0.5 s robot watchdog (and so link-LOST time): a stall of the shared VM over the 0.1 s
+# default would fault a run under a browser test that is about the page, not the watchdog.
+STALL_TOLERANT = {"HD2CTL_ROBOT_WATCHDOG": "0.5"}
+
+
 @pytest.fixture(scope="session")
 def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Starting]:
     starting = _Starting(
@@ -65,7 +70,7 @@ def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Sta
             str(free_port()),
             "--log-level",
             "warning",
-            env={"HD2CTL_TOKEN": TOKEN},
+            env={"HD2CTL_TOKEN": TOKEN, **STALL_TOLERANT},
         )
     )
     yield starting
@@ -84,6 +89,7 @@ def dash_service(
         "0.005",
         "--log-level",
         "warning",
+        env=STALL_TOLERANT,
     ) as svc:
         _wait_link_ok(svc)
         yield svc

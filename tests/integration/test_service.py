@@ -21,9 +21,15 @@ pytestmark = pytest.mark.integration
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Emulator, Service]]:
     tmp = tmp_path_factory.mktemp("rig")
+    # A 0.5 s watchdog on both sides (the service proposes it and times LOST by it): these
+    # tests are about references, e-stop and faults, and a stall of the shared VM over 0.1 s
+    # (CI saw one) would fault a run midway. The 0.1 s default is tested over the link in
+    # tests/integration/test_link_emulator.py and tests/faults/.
     with (
-        emulator("--watchdog", "0.1") as emu,
-        service(tmp, "--robot", f"127.0.0.1:{emu.port}") as svc,
+        emulator("--watchdog", "0.5") as emu,
+        service(
+            tmp, "--robot", f"127.0.0.1:{emu.port}", env={"HD2CTL_ROBOT_WATCHDOG": "0.5"}
+        ) as svc,
     ):
         yield emu, svc
 
