@@ -77,6 +77,7 @@ class EmbeddedEmulator:
             "0",
             "--control-port",
             "0",
+            "--exit-with-parent",
             "--period",
             repr(config.service.period),
             "--watchdog",

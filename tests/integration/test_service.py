@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -188,6 +189,7 @@ BAD_BODIES: list[tuple[str, str, Any, list[Any]]] = [
     ("PUT", "/api/gains", {"delay": 51}, ["body", "delay"]),
     ("PUT", "/api/gains", {"controller": "pid"}, ["body", "controller"]),
     ("PUT", "/api/gains", {"ekf": {"q": -1}}, ["body", "ekf", "q"]),
+    ("PUT", "/api/gains", {"ekf": {"p0": 100, "p_max": 10}}, ["body", "ekf"]),
     ("POST", "/api/run", {"action": "launch"}, ["body", "action"]),
 ]
 
@@ -205,6 +207,15 @@ def test_bad_values_get_422_naming_the_field_and_change_nothing(
         assert any(d["loc"][: len(loc)] == loc for d in detail), detail
         assert all(d["msg"] for d in detail)
         assert (c.get("/api/gains").json(), c.get("/api/reference").json()) == before
+
+
+def test_the_gains_read_back_are_accepted_as_they_are(rig: tuple[Emulator, Service]) -> None:
+    _, svc = rig
+    with svc.client() as c:
+        gains = c.get("/api/gains").json()
+        r = c.put("/api/gains", json=gains)
+        assert r.status_code == 200, r.text
+        assert c.get("/api/gains").json() == gains
 
 
 @pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e400"])
@@ -368,3 +379,42 @@ def test_a_run_is_recorded_tick_by_tick_and_downloadable(tmp_path: Path) -> None
     assert any(e["kind"] == "state" and e["from"] == "RUNNING" for e in events)
     lines = csv_text.strip().splitlines()
     assert len(lines) == len(ticks) + 1 and lines[0].startswith("log_time_ns,k,")
+
+
+def _children(pid: int) -> dict[int, str]:
+    """The live child processes of ``pid`` (from /proc): pid -> command line."""
+    kids = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, IndexError):
+            continue  # gone meanwhile
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids[int(stat.parent.name)] = cmdline
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_sigkilled_service_leaves_no_child_driving_the_robot(tmp_path: Path) -> None:
+    """SIGKILL gives the service no chance to stop its children: the control process and the
+    embedded emulator must notice by themselves and exit (the emulator stops its motors)."""
+    with service(tmp_path, "--no-record") as svc:
+        kids = _children(svc.proc.pid)
+        assert any(" emulate " in c for c in kids.values()), kids
+        assert len(kids) >= 2, kids  # the control process and the embedded emulator
+        svc.proc.kill()
+        svc.proc.wait()
+        t_end = time.monotonic() + 5.0
+        while any(_alive(p) for p in kids) and time.monotonic() < t_end:
+            time.sleep(0.05)
+        left = {p: c for p, c in kids.items() if _alive(p)}
+        for p in left:
+            os.kill(p, 9)
+    assert not left, f"still running 5 s after the service was SIGKILLed: {left}"

@@ -188,8 +188,8 @@ def create_app(
             raise HTTPException(503, "the control loop did not answer in time") from None
         except (TransitionRefusedError, RequestRefusedError) as exc:
             raise HTTPException(409, str(exc)) from None
-        except ValueError as exc:
-            raise HTTPException(422, str(exc)) from None
+        except ValueError as exc:  # refused by the loop: the same 422 shape as the schema's
+            raise HTTPException(422, error_detail(("body",), str(exc))) from None
 
     # --- state -------------------------------------------------------------------------------
     @app.get("/api/status", tags=["state"])

@@ -104,10 +104,20 @@ class SuperTwistingIn(_Model):
 
 
 class EkfIn(_Model):
+    """The EKF block is replaced whole: a field left out takes its default shown here."""
+
     p0: Annotated[float, Field(gt=0, le=1e4)] = 100.0
     q: Annotated[float, Field(ge=0, le=1e3)] = 1.0
     r: Annotated[float, Field(gt=0, le=1e8)] = 1.0
     eta: Annotated[float, Field(gt=0, le=10.0)] = 1.0
+    p_max: Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard)")] = 1e4
+    w_max: Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")] = 1e6
+
+    @model_validator(mode="after")
+    def _p0_within_p_max(self) -> EkfIn:
+        if self.p0 > self.p_max:
+            raise ValueError(f"p0 ({self.p0:g}) must not exceed p_max ({self.p_max:g})")
+        return self
 
 
 class GainsIn(_Model):

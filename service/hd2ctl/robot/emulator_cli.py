@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -214,6 +216,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="stop after this long (default: run until SIGINT/SIGTERM)",
     )
+    parser.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop (motors off) when the parent process is gone, e.g. a SIGKILLed "
+        "`hd2ctl serve` that embedded this emulator",
+    )
     _add_direction(parser, "up", "commands, laptop -> robot")
     _add_direction(parser, "down", "telemetry, robot -> laptop")
 
@@ -268,6 +276,19 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     )
 
 
+def _watch_parent(emu: RobotEmulator, interval_s: float = 0.2) -> None:
+    """Stop the emulator once the process that started it is gone (it is re-parented)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval_s)
+        sys.stderr.write(f"hd2ctl emulate: the parent process (pid {parent}) is gone: stopping\n")
+        emu.request_stop()
+
+    threading.Thread(target=watch, name="hd2ctl-parent-watch", daemon=True).start()
+
+
 def _print(event: dict[str, Any]) -> None:
     sys.stdout.write(json.dumps(event, default=str) + "\n")
     sys.stdout.flush()
@@ -310,6 +331,8 @@ def run_emulate(args: argparse.Namespace) -> int:
             "watchdog_s": config.firmware.watchdog_s,
         }
     )
+    if args.exit_with_parent:
+        _watch_parent(emu)
     try:
         emu.run()
     finally:
