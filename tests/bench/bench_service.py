@@ -3,11 +3,15 @@ per-stage timings and CPU use of the control loop, at T = 3 ms and 1 ms, without
 10 WebSocket clients taking every tick.
 
     python tests/bench/bench_service.py [--seconds 60] [--periods 0.003 0.001] [--clients 10]
+                                        [--watchdog 0.5] [--storm-misses 1000000]
 
 Each case starts `hd2ctl serve` (embedded emulator, recording on) afresh, starts a run on the
 figure-eight profile, waits 2 s, then measures for --seconds: the loop figures are the
 service's own (GET /api/loop, since start, so the 2 s settling is included); CPU is read
-from /proc for the control process, the API process and the emulator.
+from /proc for the control process, the API process and the emulator. The run uses a
+0.5 s robot watchdog and no deadline-miss storm guard by default, so that a stall of a
+shared VM does not fault it: a FAULTed loop sends zero volts and computes no control, which
+would change what is timed. The state at the end is printed.
 """
 
 from __future__ import annotations
@@ -110,8 +114,17 @@ def bare_loop(period: float, seconds: float) -> tuple[float, float, float, float
     return med, p99, top, late
 
 
-def run_case(period: float, n_clients: int, seconds: float) -> dict[str, object]:
-    with tempfile.TemporaryDirectory() as tmp, service(Path(tmp), "--period", str(period)) as svc:
+def run_case(
+    period: float, n_clients: int, seconds: float, watchdog: float, storm_misses: int
+) -> dict[str, object]:
+    env = {
+        "HD2CTL_ROBOT_WATCHDOG": str(watchdog),
+        "HD2CTL_CONTROL_STORM_MISSES": str(storm_misses),
+    }
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        service(Path(tmp), "--period", str(period), env=env) as svc,
+    ):
         c = httpx.Client(base_url=svc.url, timeout=5)
         start_running(c)
         c.put("/api/reference", json={"mode": "profile", "profile": "figure_eight"})
@@ -156,9 +169,28 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--periods", type=float, nargs="+", default=[0.003, 0.001])
     ap.add_argument("--clients", type=int, default=10)
+    ap.add_argument(
+        "--watchdog",
+        type=float,
+        default=0.5,
+        help="robot watchdog and link-LOST time, s (default 0.5: a stall of a shared VM over "
+        "the 0.1 s default faults the run, and a FAULTed loop computes no control, which "
+        "would change what is timed)",
+    )
+    ap.add_argument(
+        "--storm-misses",
+        type=int,
+        default=1_000_000,
+        help="missed deadlines within 1 s that fault the run (default: never; the service's "
+        "default of 50 trips within seconds at 1 ms on a VM whose bare loop misses 5 %%)",
+    )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     print(f"machine: {machine()}; load average before: {os.getloadavg()}")
+    print(
+        f"robot watchdog and link-LOST time: {args.watchdog} s; "
+        f"deadline-miss storm: {args.storm_misses} in 1 s"
+    )
     results = []
     for period in args.periods:
         med, p99, top, late = bare_loop(period, 20.0)
@@ -169,7 +201,7 @@ def main() -> None:
             flush=True,
         )
         for n in (0, args.clients):
-            r = run_case(period, n, args.seconds)
+            r = run_case(period, n, args.seconds, args.watchdog, args.storm_misses)
             results.append(r)
             lp = r["loop"]
             lat = lp["lateness_s"]  # type: ignore[index]
