@@ -90,8 +90,9 @@ class ControlClient:
             except ValueError:
                 continue
             kind = msg.get("type")
-            if kind == "frame":
-                self.hub.publish(msg["frame"])
+            if kind == "frames":
+                for frame in msg["frames"]:
+                    self.hub.publish(frame)
             elif kind == "snapshot":
                 self._snapshot = msg
                 self._events = [

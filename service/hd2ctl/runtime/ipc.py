@@ -3,7 +3,8 @@
 One AF_UNIX datagram socket pair. Every datagram is one JSON object with a ``"type"``:
 
 control -> API
-    ``frame``     one per tick: ``{"type": "frame", "frame": {...}}`` (docs/api.md)
+    ``frames``    every tick's frame, batched every 5 ms off the loop thread:
+                  ``{"type": "frames", "frames": [{...}, ...]}`` (docs/api.md)
     ``snapshot``  10 Hz: status, link, loop, gains, reference and recent events
     ``reply``     ``{"type": "reply", "id": n, "ok": true, "result": ...}`` or
                   ``{"type": "reply", "id": n, "ok": false, "error": "...", "kind": "..."}``
@@ -142,8 +143,12 @@ class DatagramSender:
         self.dropped = 0
 
     def send(self, message: dict[str, Any]) -> bool:
+        return self.send_bytes(dumps(message))
+
+    def send_bytes(self, data: bytes) -> bool:
+        """Send one datagram already encoded (a JSON object with a "type")."""
         try:
-            self.sock.send(dumps(message))
+            self.sock.send(data)
         except (BlockingIOError, InterruptedError):
             self.dropped += 1
             return False

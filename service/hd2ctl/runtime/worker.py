@@ -18,6 +18,7 @@ import functools
 import json
 import logging
 import os
+import queue
 import signal
 import socket
 import sys
@@ -28,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from hd2ctl.config import ServiceConfig, parse_address
-from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request
+from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request, dumps
 from hd2ctl.runtime.recording import RecordingFeed
 from hd2ctl.runtime.safety import TransitionRefusedError
 from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
@@ -39,16 +40,65 @@ SNAPSHOT_PERIOD_S = 0.1
 
 
 class _FrameSink:
-    """Sends every frame, in the loop thread, without blocking (drops when full)."""
+    """Hands every frame to the API process in batches, off the loop thread.
+
+    The loop thread only puts the frame on a queue (:meth:`tick`, never blocks). A thread of
+    its own looks at the queue every ``POLL_S``, JSON-encodes what is there and sends it as
+    ``{"type": "frames", "frames": [...]}`` datagrams of at most ``BATCH`` frames, without
+    blocking: a datagram the API process has no room for is dropped and its frames counted in
+    :attr:`dropped`. Encoding in the loop thread cost about a tenth of the control process's
+    CPU at 1 ms (py-spy), on the tick's own time; polling rather than a blocking get() keeps
+    this thread from being woken, and handed the GIL, on every tick.
+    """
+
+    POLL_S = 0.005
+    BATCH = 16
 
     def __init__(self, sender: DatagramSender) -> None:
         self._sender = sender
+        self._queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._main, name="hd2ctl-frames", daemon=True)
+        self._thread.start()
 
     def tick(self, frame: dict[str, Any]) -> None:
-        self._sender.send({"type": "frame", "frame": frame})
+        self._queue.put(frame)
 
     def event(self, event: Event) -> None:
         pass  # events travel in the snapshots
+
+    def close(self) -> None:
+        """Send what is queued, then stop the thread."""
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def _main(self) -> None:
+        while True:
+            stopping = self._stop.wait(self.POLL_S)
+            self._flush()
+            if stopping:
+                return
+
+    def _flush(self) -> None:
+        batch: list[dict[str, Any]] = []
+        while True:
+            try:
+                batch.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+            if len(batch) == self.BATCH:
+                self._send(batch)
+                batch = []
+        if batch:
+            self._send(batch)
+
+    def _send(self, batch: list[dict[str, Any]]) -> None:
+        # one json.dumps per frame, not one for the batch: the C encoder holds the GIL for
+        # the whole call, so this lets the loop thread in between frames (about 20 us each)
+        data = b'{"type":"frames","frames":[' + b",".join(map(dumps, batch)) + b"]}"
+        if not self._sender.send_bytes(data):
+            self.dropped += len(batch)
 
 
 def _reply(sender: DatagramSender, request_id: int, fut: Future[Any]) -> None:
@@ -66,6 +116,7 @@ def _reply(sender: DatagramSender, request_id: int, fut: Future[Any]) -> None:
 def _snapshots(
     service: ControlService,
     sender: DatagramSender,
+    frames: _FrameSink,
     feed: RecordingFeed | None,
     stop: threading.Event,
 ) -> None:
@@ -74,7 +125,7 @@ def _snapshots(
         new = [{"t": e.t, "kind": e.kind, **e.detail} for e in events[-100:]]
         status = dict(service.status())
         status["recording_id"] = None if feed is None else feed.current_id
-        status["ipc_dropped"] = sender.dropped
+        status["ipc_dropped"] = frames.dropped  # frames the API process had no room for
         status["control_pid"] = os.getpid()
         sender.send(
             {
@@ -107,7 +158,8 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
-    service.attach(_FrameSink(sender))
+    frames = _FrameSink(sender)
+    service.attach(frames)
     feed = None
     if config.service.record:
         feed = RecordingFeed(Path(config.service.record_dir), config.public())
@@ -123,7 +175,7 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     sender.send({"type": "ready", "link_address": service.status().get("link_address")})
     reporter = threading.Thread(
         target=_snapshots,
-        args=(service, sender, feed, stopping),
+        args=(service, sender, frames, feed, stopping),
         name="hd2ctl-snapshots",
         daemon=True,
     )
@@ -172,6 +224,7 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     finally:
         stopping.set()
         service.stop()  # zero volts, then close the link
+        frames.close()
         if feed is not None:
             feed.close()
         log.info("control process stopped")
