@@ -87,6 +87,16 @@ class ControlSection(_Section):
     divergence_resets: int = Field(
         20, ge=1, description="identifier neuron resets in storm_window = numeric FAULT"
     )
+    loss_fault: float = Field(
+        0.35,
+        ge=0.0,
+        le=1.0,
+        description="loss in either direction over the link monitor's window at or above "
+        "this faults a running robot (0 = off)",
+    )
+    loss_fault_min_packets: int = Field(
+        100, ge=1, description="the window must hold this many packets before loss_fault acts"
+    )
 
 
 class ReferenceSection(_Section):

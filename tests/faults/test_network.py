@@ -73,7 +73,16 @@ def test_the_loop_keeps_tracking_through_loss_bursts_duplicates_and_reordering(
     rig: Rig, name: str, injected: str, fields: dict[str, float]
 ) -> None:
     case = Case(name, "network", injected, direction="both", **fields)
-    run, extra = impaired_run(rig, case, lambda emu: emu.impair("both", **fields))
+    # An attempt that faulted is run again (at most 3 in all, each in the record): none of
+    # these impairments can silence the link for 0.1 s (20 % loss: 0.2^33), but a stall of
+    # the shared VM in the emulator's process can (CI saw link LOST at 5 % loss once). A
+    # fault the impairment causes faults every attempt and fails the case.
+    run, extra = impaired_run(
+        rig,
+        case,
+        lambda emu: emu.impair("both", **fields),
+        accept=lambda run, extra: not faulted(run),
+    )
     case.result.update(extra)
     case.run_figures(run)
     case.check("ran_through_without_fault", not faulted(run), run.states())
@@ -102,23 +111,69 @@ def test_the_loop_keeps_tracking_through_loss_bursts_duplicates_and_reordering(
     case.finish()
 
 
-def test_at_50_percent_loss_the_loop_runs_on_and_no_watchdog_fires(rig: Rig) -> None:
-    """50 % independent loss each way: a command still reaches the robot every 6 ms on average
-    and telemetry the laptop as often, so neither watchdog (silence for 0.1 s: probability
-    0.5^33 per window) fires; the link is DEGRADED and the loop runs on its predictions."""
-    case = Case("loss_50", "network", "Bernoulli loss 50 % each direction", loss=0.5)
-    run, extra = impaired_run(rig, case, lambda emu: emu.impair("both", loss=0.5))
+def test_at_50_percent_loss_the_service_faults_and_stops_the_robot(rig: Rig) -> None:
+    """50 % independent loss each way, from 2 s into a run: a command still reaches the robot
+    every 6 ms on average and telemetry the laptop as often, so neither watchdog (silence for
+    0.1 s: probability 0.5^33 per window) fires. The loss guard does: loss at or above
+    control.loss_fault (35 %) over the link monitor's 2 s window faults the run, and the
+    zero-volt commands that follow reach the robot (half of them do)."""
+    case = Case(
+        "loss_50", "network", "Bernoulli loss 50 % each direction, from 2 s into the run",
+        loss=0.5,
+    )  # fmt: skip
+
+    def during(emu: Emu, svc: Svc) -> dict[str, Any]:
+        time.sleep(2.0)
+        before = svc.status()["state"] != "RUNNING"
+        t_on = emu.control({"cmd": "ping"})["t"]
+        emu.impair("both", loss=0.5)
+        polls = _poll_robot(emu, t_on + 3.5)
+        zero = next((p for p in polls if p["u"] == [0.0, 0.0]), None)
+        with svc.client() as c:  # the loss goes on: a reset is allowed, a new start is not
+            c.post("/api/estop/reset")
+            r = c.post("/api/run", json={"action": "start"})
+            restart = [r.status_code, r.json().get("detail", "")]
+        return {
+            "restart_under_loss": restart,
+            "fault_before_injection": before,
+            "robot_driven_at_onset": polls[0]["u"] != [0.0, 0.0],
+            "robot_at_0_V_after_s": None if zero is None else zero["t"] - t_on,
+            "robot_stayed_at_0_V": zero is not None
+            and all(p["u"] == [0.0, 0.0] for p in polls if p["t"] >= zero["t"]),
+            "max_poll_gap_s": max(b["t"] - a["t"] for a, b in pairwise(polls)),
+        }
+
+    run, extra = impaired_run(
+        rig, case, lambda emu: None, during=during, accept=expect_fault("link loss")
+    )
     case.result.update(extra)
     case.run_figures(run)
-    case.check("ran_through_without_fault", not faulted(run), run.states())
+    reasons = run.fault_reasons()
+    case.check("service_faulted", bool(reasons) and "link loss" in reasons[0], reasons)
+    after_s = extra["robot_at_0_V_after_s"]
+    # the 2 s window's loss crosses 35 % about 1.4 s after a 50 % onset; the snapshot the
+    # guard reads is refreshed at 10 Hz
     case.check(
-        "link_degraded", "degraded" in case.result["link_states"], case.result["link_states"]
+        "robot_stopped_and_stayed_stopped",
+        extra["robot_driven_at_onset"]
+        and after_s is not None
+        and after_s <= 2.5
+        and extra["robot_stayed_at_0_V"],
+        [after_s, extra["robot_stayed_at_0_V"]],
     )
-    case.check_tracking(case.result["tracking"])
-    case["note"] = (
-        "not stopped: the watchdogs detect silence, not loss; a stop on heavy loss would need "
-        "a loss guard (not added, see docs/reliability.md)"
+    after_fault = [f for f in run.ticks if f["state"] == "FAULT"]
+    case.check(
+        "zero_volts_after_the_fault",
+        bool(after_fault) and all(f["u"] == [0.0, 0.0] for f in after_fault),
+        len(after_fault),
     )
+    restart = extra["restart_under_loss"]
+    case.check(
+        "start_refused_while_the_loss_lasts",
+        restart[0] == 409 and "link loss" in str(restart[1]),
+        restart,
+    )
+    case["note"] = f"robot at 0 V {after_s:.2f} s after the loss began" if after_s else None
     case.finish()
 
 

@@ -146,6 +146,7 @@ class LinkSnapshot:
     down_lost: int
     down_loss: float | None
     down_loss_window: float | None
+    down_expected_window: int  # the telemetry the window's loss is a share of
     burst_count: int
     burst_mean: float | None
     burst_max: int
@@ -159,6 +160,7 @@ class LinkSnapshot:
     up_missed: int
     up_loss: float | None
     up_loss_window: float | None
+    up_expected_window: int  # the commands the robot counted (received + missed) in the window
     # latency
     rtt_samples: int
     rtt_last_s: float | None
@@ -529,6 +531,13 @@ class LinkMonitor:
     def _down_loss_window(self) -> float | None:
         return _fraction(self._down_win_gaps, self._down_win_gaps + self._down_win_recv)
 
+    def _up_expected_window(self) -> int:
+        if len(self._up_win) < 2:
+            return 0
+        _, r0, m0 = self._up_win[0]
+        _, r1, m1 = self._up_win[-1]
+        return int((r1 - r0) + (m1 - m0))
+
     def _up_loss_window(self) -> float | None:
         if len(self._up_win) < 2:
             return None
@@ -563,6 +572,7 @@ class LinkMonitor:
             down_lost=lost,
             down_loss=_fraction(lost, expected),
             down_loss_window=self._down_loss_window(),
+            down_expected_window=self._down_win_gaps + self._down_win_recv,
             burst_count=self._burst_count,
             burst_mean=(self._burst_total / self._burst_count) if self._burst_count else None,
             burst_max=self._burst_max,
@@ -577,6 +587,7 @@ class LinkMonitor:
             up_missed=up_m,
             up_loss=_fraction(up_m, up_r + up_m),
             up_loss_window=self._up_loss_window(),
+            up_expected_window=self._up_expected_window(),
             rtt_samples=len(self._rtt),
             rtt_last_s=self._rtt_last,
             rtt_min_s=rtt[0] if rtt else None,

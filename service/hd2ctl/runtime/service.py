@@ -390,6 +390,12 @@ class ControlService:
             # command, towards a reference that has moved on.
             self._fault("robot watchdog tripped: no command reached the robot (uplink lost)", t)
             return
+        loss = self._heavy_loss(ctl.loss_fault, ctl.loss_fault_min_packets)
+        if loss is not None:
+            # the watchdogs detect silence, not loss: at 50 % independent loss each way a
+            # command still reaches the robot every 6 ms on average and neither ever fires
+            self._fault(loss, t)
+            return
         if resets >= ctl.divergence_resets:
             # neurons whose weights left their bound, over and over: the model the
             # controllers design on is not converging (numeric fault: zero volts, fresh weights)
@@ -405,6 +411,25 @@ class ControlService:
         missed = self.loop.missed_in_last(ctl.storm_window)
         if missed >= ctl.storm_misses:
             self._fault(f"deadline-miss storm: {missed} missed in {ctl.storm_window:g} s", t)
+
+    def _heavy_loss(self, threshold: float, min_packets: int) -> str | None:
+        """The fault reason when the window loss of either direction is at or above
+        ``threshold`` (from the ~10 Hz link snapshot), else None."""
+        if threshold <= 0:
+            return None
+        snap = self._link_snapshot
+        window = self.link.monitor.config.window_s
+        for direction, loss_key, n_key in (
+            ("downlink (telemetry)", "down_loss_window", "down_expected_window"),
+            ("uplink (commands)", "up_loss_window", "up_expected_window"),
+        ):
+            loss, n = snap.get(loss_key), snap.get(n_key) or 0
+            if loss is not None and n >= min_packets and loss >= threshold:
+                return (
+                    f"link loss: {loss:.0%} of the {direction} over the last {window:g} s "
+                    f"(control.loss_fault = {threshold:g})"
+                )
+        return None
 
     def _count_identifier_resets(self, t: float, window: float) -> int:
         """Neuron resets of the identifier within the last ``window`` s (O(1) per tick)."""
@@ -474,6 +499,10 @@ class ControlService:
 
     def _run_action(self, action: str, t: float) -> dict[str, Any]:
         if action == "start":
+            ctl = self.config.control
+            heavy = self._heavy_loss(ctl.loss_fault, ctl.loss_fault_min_packets)
+            if heavy is not None and self.machine.state is State.IDLE:
+                raise RequestRefusedError(f"start refused: {heavy}")  # it would FAULT at once
             link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
             tr = self.machine.start(t, link_ok=link_ok)
             self.reference.restart_at(self.engine.model.model().x)
