@@ -168,6 +168,11 @@ def _check_step(frames: list[dict[str, Any]], t_step: float) -> None:
     assert len(late) <= 2
     # tracking stays bounded through the step (the bound: 5 cm, 0.1 rad on the samples)
     e = np.array([f["e_track"] for f in frames if f["t"] >= t_step])
+    print(  # the figures, for the record (pytest -s)
+        f"l {max(before)} -> {sorted(late)} ticks, settled {settled:.3f} s after the step; "
+        f"max |e| after it: x {np.abs(e[:, 0]).max() * 1e3:.1f} mm, "
+        f"y {np.abs(e[:, 1]).max() * 1e3:.1f} mm, theta {np.abs(e[:, 2]).max() * 1e3:.1f} mrad"
+    )
     assert np.abs(e[:, :2]).max() < 0.05 and np.abs(e[:, 2]).max() < 0.1, np.abs(e).max(axis=0)
     assert all(f["state"] == "RUNNING" for f in frames)
 
