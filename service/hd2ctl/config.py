@@ -9,13 +9,19 @@ HD2CTL_TOKEN and HD2CTL_KEY are accepted too. A bad value is an error that names
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from hd2ctl.api.schemas import EkfIn, InverseOptimalIn, KinematicIn, SuperTwistingIn
+from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.identification.ekf import EkfParams
 
 
 class ConfigError(ValueError):
@@ -106,12 +112,43 @@ class ReferenceSection(_Section):
     alpha_max: float = Field(4.0, gt=0, le=50.0)
 
 
+def _defaults(dc: Any) -> dict[str, Any]:
+    """A gains dataclass's defaults as plain JSON-able values (matrices as nested lists)."""
+    return {
+        k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in dataclasses.asdict(dc).items()
+    }
+
+
+class GainsSection(_Section):
+    """The gains the service starts with. Each table is replaced whole (a key left out of
+    one is an error); a table left out keeps the defaults, which are the gains dataclasses'.
+    The bounds are the API's (docs/api.md); PUT /api/gains changes them at run time."""
+
+    kinematic: KinematicIn = Field(
+        default_factory=lambda: KinematicIn(**_defaults(KinematicGains()))
+    )
+    inverse_optimal: InverseOptimalIn = Field(
+        default_factory=lambda: InverseOptimalIn(**_defaults(InverseOptimalGains()))
+    )
+    super_twisting: SuperTwistingIn = Field(
+        default_factory=lambda: SuperTwistingIn(**_defaults(SuperTwistingGains()))
+    )
+    ekf: EkfIn = Field(default_factory=lambda: EkfIn(**_defaults(EkfParams())))
+    delay: int = Field(0, ge=0, le=50, description="RHONN delay l, ticks")
+
+    @model_validator(mode="after")
+    def _positive_definite(self) -> GainsSection:
+        self.inverse_optimal.to_gains()  # GainError (a ValueError) names the matrix
+        return self
+
+
 class ServiceConfig(_Section):
     service: ServiceSection = ServiceSection()
     robot: RobotSection = RobotSection()
     emulator: EmulatorSection = EmulatorSection()
     control: ControlSection = ControlSection()
     reference: ReferenceSection = ReferenceSection()
+    gains: GainsSection = GainsSection()
 
     def public(self) -> dict[str, Any]:
         """The configuration without secrets (for logs, the API and recordings)."""

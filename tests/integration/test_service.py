@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 import websockets
 
@@ -418,3 +419,16 @@ def test_a_sigkilled_service_leaves_no_child_driving_the_robot(tmp_path: Path) -
         for p in left:
             os.kill(p, 9)
     assert not left, f"still running 5 s after the service was SIGKILLed: {left}"
+
+
+def test_the_config_gains_table_is_what_the_service_starts_with(tmp_path: Path) -> None:
+    cfg = tmp_path / "hd2ctl.toml"
+    cfg.write_text("[gains.super_twisting]\nk1 = 3.5\nk2 = 60.0\n[gains.kinematic]\n"
+                   "k_x = 4.0\nk_y = 35.0\nk_theta = 7.0\n")  # fmt: skip
+    env = {"HD2CTL_GAINS_DELAY": "2"}
+    with service(tmp_path, "--config", str(cfg), "--no-record", env=env) as svc:
+        gains = httpx.get(svc.url + "/api/gains", timeout=5).json()
+    assert gains["super_twisting"] == {"k1": 3.5, "k2": 60.0}
+    assert gains["kinematic"] == {"k_x": 4.0, "k_y": 35.0, "k_theta": 7.0}
+    assert gains["delay"] == 2
+    assert gains["ekf"]["p0"] == 100.0  # left out: the default

@@ -63,3 +63,23 @@ def test_public_config_hides_the_token_and_the_key() -> None:
     pub = cfg.public()
     assert pub["service"]["token"] == "<set>" and pub["robot"]["key"] == "<set>"
     assert "s3cret" not in str(pub) and "00ff" not in str(pub)
+
+
+def test_the_gains_table_sets_the_starting_gains_and_names_a_bad_key(tmp_path: Path) -> None:
+    f = tmp_path / "g.toml"
+    f.write_text(
+        "[gains]\ndelay = 3\n[gains.kinematic]\nk_x = 2.0\nk_y = 30.0\nk_theta = 6.0\n"
+        "[gains.inverse_optimal]\nP_v = 5e6\nR_v = 1.0\nP_i = [[2e5, 0.0], [0.0, 3e5]]\n"
+        "R_i = 1.0\n"
+    )
+    g = load_config(f, env={}).gains
+    assert (g.delay, g.kinematic.to_gains().k_y) == (3, 30.0)
+    io = g.inverse_optimal.to_gains()
+    assert io.P_v[0, 0] == 5e6 and io.P_i[1, 1] == 3e5 and io.i_max == 30.0
+    assert g.super_twisting.to_gains().k1 == 2.0  # the table left out: the defaults
+    f.write_text("[gains.inverse_optimal]\nP_v = [[1, 2], [3, 4]]\nR_v = 1\nP_i = 1\nR_i = 1\n")
+    with pytest.raises(ConfigError, match="P_v"):
+        load_config(f, env={})
+    f.write_text("[gains.kinematic]\nk_x = 2.0\nk_y = 30.0\n")  # k_theta missing
+    with pytest.raises(ConfigError, match="k_theta"):
+        load_config(f, env={})

@@ -35,14 +35,7 @@ from hd2ctl import __version__
 from hd2ctl.api.metrics import render_metrics
 from hd2ctl.api.schemas import FieldError, GainsIn, ReferenceIn, RunIn, error_detail
 from hd2ctl.config import ServiceConfig
-from hd2ctl.control.gains import (
-    GainError,
-    InverseOptimalGains,
-    KinematicGains,
-    SuperTwistingGains,
-    spd_matrix,
-)
-from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.control.gains import GainError
 from hd2ctl.runtime.loop import LoopStats
 from hd2ctl.runtime.references import ReferenceSetting
 from hd2ctl.runtime.safety import TransitionRefusedError
@@ -231,26 +224,13 @@ def create_app(
     @app.put("/api/gains", tags=["gains"], dependencies=writer)
     async def put_gains(body: GainsIn) -> dict[str, Any]:
         """Change any subset of the gains, the controller, the EKF parameters or the delay l."""
-        io = None
-        if body.inverse_optimal is not None:
-            g = body.inverse_optimal
-            io = InverseOptimalGains(
-                P_v=spd_matrix("inverse_optimal.P_v", g.P_v),
-                R_v=spd_matrix("inverse_optimal.R_v", g.R_v),
-                P_i=spd_matrix("inverse_optimal.P_i", g.P_i),
-                R_i=spd_matrix("inverse_optimal.R_i", g.R_i),
-                i_max=g.i_max,
-            )
+        io = body.inverse_optimal
         request = SetGains(
             controller=body.controller,
-            kinematic=None
-            if body.kinematic is None
-            else KinematicGains(**body.kinematic.model_dump()),
-            inverse_optimal=io,
-            super_twisting=None
-            if body.super_twisting is None
-            else SuperTwistingGains(**body.super_twisting.model_dump()),
-            ekf=None if body.ekf is None else EkfParams(**body.ekf.model_dump()),
+            kinematic=None if body.kinematic is None else body.kinematic.to_gains(),
+            inverse_optimal=None if io is None else io.to_gains(),
+            super_twisting=None if body.super_twisting is None else body.super_twisting.to_gains(),
+            ekf=None if body.ekf is None else body.ekf.to_params(),
             delay=body.delay,
         )
         result: dict[str, Any] = await apply(request)

@@ -14,7 +14,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
 from hd2ctl.control.reference import PROFILES
+from hd2ctl.identification.ekf import EkfParams
 
 
 class FieldError(ValueError):
@@ -89,6 +91,9 @@ class KinematicIn(_Model):
     k_y: Annotated[float, Field(gt=0, le=1e3)]
     k_theta: Annotated[float, Field(gt=0, le=1e3)]
 
+    def to_gains(self) -> KinematicGains:
+        return KinematicGains(**self.model_dump())
+
 
 class InverseOptimalIn(_Model):
     P_v: Matrix2
@@ -97,10 +102,17 @@ class InverseOptimalIn(_Model):
     R_i: Matrix2
     i_max: Annotated[float, Field(gt=0, le=200.0, description="A")] = 30.0
 
+    def to_gains(self) -> InverseOptimalGains:
+        """The gains; GainError (a ValueError naming the matrix) when one is not SPD."""
+        return InverseOptimalGains(**self.model_dump())
+
 
 class SuperTwistingIn(_Model):
     k1: Annotated[float, Field(gt=0, le=1e3)]
     k2: Annotated[float, Field(gt=0, le=1e5)]
+
+    def to_gains(self) -> SuperTwistingGains:
+        return SuperTwistingGains(**self.model_dump())
 
 
 class EkfIn(_Model):
@@ -118,6 +130,9 @@ class EkfIn(_Model):
         if self.p0 > self.p_max:
             raise ValueError(f"p0 ({self.p0:g}) must not exceed p_max ({self.p_max:g})")
         return self
+
+    def to_params(self) -> EkfParams:
+        return EkfParams(**self.model_dump())
 
 
 class GainsIn(_Model):

@@ -157,8 +157,16 @@ class ControlService:
         self.T = config.service.period
         self.geometry = Geometry(config.robot.r, config.robot.R)
         ctl = config.control
+        g = config.gains
         self.settings = ControllerSettings(
-            u_limit=ctl.u_limit, aligned=ctl.aligned, compensate=ctl.compensate
+            kinematic=g.kinematic.to_gains(),
+            inverse_optimal=g.inverse_optimal.to_gains(),
+            super_twisting=g.super_twisting.to_gains(),
+            ekf=g.ekf.to_params(),
+            u_limit=ctl.u_limit,
+            identifier_delay=g.delay,
+            aligned=ctl.aligned,
+            compensate=ctl.compensate,
         )
         self.engine = build_engine(self.geometry, self.T, self.settings, ctl.controller, seed=0)
         r = config.reference
