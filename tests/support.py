@@ -94,25 +94,21 @@ class Service:
         raise AssertionError(f"condition not met in {timeout} s; last value {last!r}")
 
 
+def serve_argv(port: int, record_dir: Path, *args: str) -> list[str]:
+    """``hd2ctl serve`` on ``port``, no viewer unless ``args`` ask, recording to record_dir."""
+    return [
+        sys.executable, "-m", "hd2ctl.cli", "serve", "--port", str(port),
+        "--viewer-port", "0", "--record-dir", str(record_dir), *args,
+    ]  # fmt: skip
+
+
 @contextmanager
 def service(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[Service]:
     port = free_port()
     log = tmp_path / "service.log"
     with log.open("w") as out:
         proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "hd2ctl.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--viewer-port",
-                "0",
-                "--record-dir",
-                str(tmp_path / "recordings"),
-                *args,
-            ],
+            serve_argv(port, tmp_path / "recordings", *args),
             stdout=out,
             stderr=subprocess.STDOUT,
             text=True,
@@ -148,13 +144,15 @@ def stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-def start_running(client: httpx.Client, headers: dict[str, str] | None = None) -> None:
+def start_running(
+    client: httpx.Client, headers: dict[str, str] | None = None, timeout: float = 10.0
+) -> None:
     """POST start until the link is up (a fresh service refuses start for a moment)."""
-    t_end = time.monotonic() + 10
+    t_end = time.monotonic() + timeout
     while True:
         r = client.post("/api/run", json={"action": "start"}, headers=headers)
         if r.status_code == 200:
             return
         if time.monotonic() > t_end:
-            raise AssertionError(f"start refused: {r.status_code} {r.text}")
+            raise AssertionError(f"start refused for {timeout:g} s: {r.status_code} {r.text}")
         time.sleep(0.1)

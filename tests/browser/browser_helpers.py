@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 from websockets.sync.client import connect
 
-from support import ROOT
+from support import ROOT, start_running
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -50,14 +50,7 @@ def reset_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
 def run_robot(c: httpx.Client, headers: dict[str, str] | None = None) -> None:
     """POST start until accepted: the service refuses it (409) while the link is not OK, for a
     moment after start-up and, on a loaded machine, for some seconds after a link loss."""
-    t_end = time.monotonic() + 20
-    while True:
-        r = c.post("/api/run", json={"action": "start"}, headers=headers)
-        if r.status_code == 200:
-            return
-        if time.monotonic() > t_end:
-            raise AssertionError(f"start refused for 20 s: {r.status_code} {r.text}")
-        time.sleep(0.1)
+    start_running(c, headers, timeout=20.0)
 
 
 def ws_url(base_url: str, rate: int = 50) -> str:

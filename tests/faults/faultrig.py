@@ -32,7 +32,7 @@ import httpx
 import websockets
 
 from hd2ctl.runtime.recorder import list_recordings, read_events, read_ticks
-from support import ROOT, free_port
+from support import ROOT, free_port, serve_argv
 
 RESULTS = ROOT / "artifacts" / "faults" / "results.jsonl"
 U_LIMIT = 24.0  # control.u_limit, the default (V)
@@ -188,19 +188,7 @@ def start_service(
         extra["HD2CTL_TOKEN"] = token
     with log.open("w") as out:
         proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "hd2ctl.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--viewer-port",
-                "0",
-                "--record-dir",
-                str(record_dir),
-                *args,
-            ],
+            serve_argv(port, record_dir, *args),
             stdout=out,
             stderr=subprocess.STDOUT,
             text=True,
@@ -471,6 +459,15 @@ class Case:
             "u_within_limit",
             run.max_abs_u() <= u_limit + 1e-9 and run.non_finite_u() == 0,
             {"u_max": run.max_abs_u(), "non_finite": run.non_finite_u()},
+        )
+
+    def check_zero_volts_after_fault(self, run: RunData) -> None:
+        """The run went FAULT and every frame from then on commanded zero volts."""
+        after = [f for f in run.ticks if f["state"] == "FAULT"]
+        self.check(
+            "zero_volts_after_the_fault",
+            bool(after) and all(f["u"] == [0.0, 0.0] for f in after),
+            len(after),
         )
 
     def check_tracking(self, figures: dict[str, Any], label: str = "tracking") -> None:

@@ -163,12 +163,7 @@ def test_a_control_process_denied_the_cpu_faults_on_a_deadline_miss_storm(rig: R
     case.run_figures(run, u_limit=U_LIMIT)
     reasons = run.fault_reasons()
     case.check("storm_fault", faulted(run) and "deadline-miss storm" in reasons[0], reasons)
-    after = [f for f in run.ticks if f["state"] == "FAULT"]
-    case.check(
-        "zero_volts_after_the_fault",
-        bool(after) and all(f["u"] == [0.0, 0.0] for f in after),
-        len(after),
-    )
+    case.check_zero_volts_after_fault(run)
     case.finish()
 
 
@@ -190,9 +185,7 @@ def test_an_identifier_driven_to_diverge_gives_zero_volts_and_a_numeric_fault(ri
             assert c.put("/api/gains", json=wild).status_code == 200
             time.sleep(2.0)
             robot = emu.status()["firmware"]["u_applied"]
-            # (GET /api/gains also lists p_max and w_max, which PUT does not take)
-            ekf = {k: saved["ekf"][k] for k in ("p0", "q", "r", "eta")}
-            assert c.put("/api/gains", json={"ekf": ekf}).status_code == 200
+            assert c.put("/api/gains", json={"ekf": saved["ekf"]}).status_code == 200
             c.post("/api/run", json={"action": "reset_identifier"})  # it diverged in FAULT too
             status = c.get("/api/status").json()
         return {
@@ -208,11 +201,6 @@ def test_an_identifier_driven_to_diverge_gives_zero_volts_and_a_numeric_fault(ri
     case.run_figures(run, u_limit=U_LIMIT)
     reasons = run.fault_reasons()
     case.check("numeric_fault", bool(reasons) and "identifier diverging" in reasons[0], reasons)
-    after = [f for f in run.ticks if f["state"] == "FAULT"]
-    case.check(
-        "zero_volts_after_the_fault",
-        bool(after) and all(f["u"] == [0.0, 0.0] for f in after),
-        len(after),
-    )
+    case.check_zero_volts_after_fault(run)
     case.check("robot_at_zero_volts", extra["robot_u_after"] == [0.0, 0.0], extra["robot_u_after"])
     case.finish()

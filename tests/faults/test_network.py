@@ -161,12 +161,7 @@ def test_at_50_percent_loss_the_service_faults_and_stops_the_robot(rig: Rig) -> 
         and extra["robot_stayed_at_0_V"],
         [after_s, extra["robot_stayed_at_0_V"]],
     )
-    after_fault = [f for f in run.ticks if f["state"] == "FAULT"]
-    case.check(
-        "zero_volts_after_the_fault",
-        bool(after_fault) and all(f["u"] == [0.0, 0.0] for f in after_fault),
-        len(after_fault),
-    )
+    case.check_zero_volts_after_fault(run)
     restart = extra["restart_under_loss"]
     case.check(
         "start_refused_while_the_loss_lasts",
@@ -334,12 +329,7 @@ def test_a_blackout_stops_the_robot_within_its_watchdog_time_and_faults_the_serv
         not extra["robot_moved_after_blackout"],
         extra["robot_after_blackout_u"],
     )
-    after_fault = [f for f in run.ticks if f["state"] == "FAULT"]
-    case.check(
-        "zero_volts_after_the_fault",
-        bool(after_fault) and all(f["u"] == [0.0, 0.0] for f in after_fault),
-        len(after_fault),
-    )
+    case.check_zero_volts_after_fault(run)
     if direction == "both":
         # at the first tick after the timeout: within 3 periods, plus however late that
         # tick itself was (the VM's, not the service's)
