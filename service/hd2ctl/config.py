@@ -21,7 +21,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from hd2ctl.api.schemas import EkfIn, InverseOptimalIn, KinematicIn, SuperTwistingIn
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
-from hd2ctl.identification.ekf import EkfParams
 
 
 class ConfigError(ValueError):
@@ -133,7 +132,7 @@ class GainsSection(_Section):
     super_twisting: SuperTwistingIn = Field(
         default_factory=lambda: SuperTwistingIn(**_defaults(SuperTwistingGains()))
     )
-    ekf: EkfIn = Field(default_factory=lambda: EkfIn(**_defaults(EkfParams())))
+    ekf: EkfIn = Field(default_factory=EkfIn)  # EkfIn's defaults are EkfParams'
     delay: int = Field(0, ge=0, le=50, description="RHONN delay l, ticks")
 
     @model_validator(mode="after")

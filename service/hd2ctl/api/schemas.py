@@ -115,15 +115,18 @@ class SuperTwistingIn(_Model):
         return SuperTwistingGains(**self.model_dump())
 
 
-class EkfIn(_Model):
-    """The EKF block is replaced whole: a field left out takes its default shown here."""
+_EKF = EkfParams()  # the defaults, in one place
 
-    p0: Annotated[float, Field(gt=0, le=1e4)] = 100.0
-    q: Annotated[float, Field(ge=0, le=1e3)] = 1.0
-    r: Annotated[float, Field(gt=0, le=1e8)] = 1.0
-    eta: Annotated[float, Field(gt=0, le=10.0)] = 1.0
-    p_max: Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard)")] = 1e4
-    w_max: Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")] = 1e6
+
+class EkfIn(_Model):
+    """The EKF block is replaced whole: a field left out takes EkfParams' default."""
+
+    p0: Annotated[float, Field(gt=0, le=1e4)] = _EKF.p0
+    q: Annotated[float, Field(ge=0, le=1e3)] = _EKF.q
+    r: Annotated[float, Field(gt=0, le=1e8)] = _EKF.r
+    eta: Annotated[float, Field(gt=0, le=10.0)] = _EKF.eta
+    p_max: Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard)")] = _EKF.p_max
+    w_max: Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")] = _EKF.w_max
 
     @model_validator(mode="after")
     def _p0_within_p_max(self) -> EkfIn:

@@ -531,19 +531,16 @@ class LinkMonitor:
     def _down_loss_window(self) -> float | None:
         return _fraction(self._down_win_gaps, self._down_win_gaps + self._down_win_recv)
 
-    def _up_expected_window(self) -> int:
+    def _up_window_counts(self) -> tuple[int, int]:
+        """(missed, received + missed) commands the robot counted within the window."""
         if len(self._up_win) < 2:
-            return 0
+            return 0, 0
         _, r0, m0 = self._up_win[0]
         _, r1, m1 = self._up_win[-1]
-        return int((r1 - r0) + (m1 - m0))
+        return int(m1 - m0), int((r1 - r0) + (m1 - m0))
 
     def _up_loss_window(self) -> float | None:
-        if len(self._up_win) < 2:
-            return None
-        _, r0, m0 = self._up_win[0]
-        _, r1, m1 = self._up_win[-1]
-        return _fraction(m1 - m0, (r1 - r0) + (m1 - m0))
+        return _fraction(*self._up_window_counts())
 
     def snapshot(self, now: float) -> LinkSnapshot:
         """Every figure at ``now`` (advances the state machine first)."""
@@ -587,7 +584,7 @@ class LinkMonitor:
             up_missed=up_m,
             up_loss=_fraction(up_m, up_r + up_m),
             up_loss_window=self._up_loss_window(),
-            up_expected_window=self._up_expected_window(),
+            up_expected_window=self._up_window_counts()[1],
             rtt_samples=len(self._rtt),
             rtt_last_s=self._rtt_last,
             rtt_min_s=rtt[0] if rtt else None,

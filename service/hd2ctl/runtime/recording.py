@@ -19,6 +19,7 @@ from typing import Any
 
 from hd2ctl.runtime.recorder import Recorder
 from hd2ctl.runtime.service import Event
+from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger(__name__)
 
@@ -45,15 +46,10 @@ class RecordingFeed:
 
     # --- the feed's thread ------------------------------------------------------------------
     def _items(self) -> Iterator[tuple[str, Any] | None]:
-        """Everything queued, polled every 10 ms: a blocking get() would wake this thread
-        (and hand it the GIL) on every tick the loop puts."""
+        """Everything queued, polled every 10 ms (telemetry.drain)."""
         while True:
             time.sleep(POLL_S)
-            while True:
-                try:
-                    yield self._queue.get_nowait()
-                except queue.Empty:
-                    break
+            yield from drain(self._queue)
 
     def _main(self) -> None:
         rec = self.recorder

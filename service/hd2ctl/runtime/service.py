@@ -208,6 +208,7 @@ class ControlService:
         # snapshots, replaced (never mutated) by the loop thread
         self._status: dict[str, Any] = {}
         self._link_snapshot: dict[str, Any] = {}
+        self._heavy_loss: str | None = None  # the loss guard's reason, with the snapshot
         self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
         self._reference_snapshot: dict[str, Any] = self._reference_dict()
         self.local_address: tuple[str, int] | None = None
@@ -308,6 +309,7 @@ class ControlService:
                 now = time.monotonic()
                 if now >= next_snapshot:  # ~10 Hz: link and status snapshots
                     self._link_snapshot = self.link.monitor.snapshot(now).as_dict()
+                    self._heavy_loss = self._loss_guard(self._link_snapshot)
                     self._publish_status()
                     next_snapshot = now + 0.1
         finally:
@@ -398,11 +400,10 @@ class ControlService:
             # command, towards a reference that has moved on.
             self._fault("robot watchdog tripped: no command reached the robot (uplink lost)", t)
             return
-        loss = self._heavy_loss(ctl.loss_fault, ctl.loss_fault_min_packets)
-        if loss is not None:
+        if self._heavy_loss is not None:
             # the watchdogs detect silence, not loss: at 50 % independent loss each way a
             # command still reaches the robot every 6 ms on average and neither ever fires
-            self._fault(loss, t)
+            self._fault(self._heavy_loss, t)
             return
         if resets >= ctl.divergence_resets:
             # neurons whose weights left their bound, over and over: the model the
@@ -420,12 +421,13 @@ class ControlService:
         if missed >= ctl.storm_misses:
             self._fault(f"deadline-miss storm: {missed} missed in {ctl.storm_window:g} s", t)
 
-    def _heavy_loss(self, threshold: float, min_packets: int) -> str | None:
-        """The fault reason when the window loss of either direction is at or above
-        ``threshold`` (from the ~10 Hz link snapshot), else None."""
+    def _loss_guard(self, snap: dict[str, Any]) -> str | None:
+        """The fault reason when the window loss of either direction in the link snapshot
+        is at or above ``control.loss_fault``, else None (run with each ~10 Hz snapshot)."""
+        threshold = self.config.control.loss_fault
+        min_packets = self.config.control.loss_fault_min_packets
         if threshold <= 0:
             return None
-        snap = self._link_snapshot
         window = self.link.monitor.config.window_s
         for direction, loss_key, n_key in (
             ("downlink (telemetry)", "down_loss_window", "down_expected_window"),
@@ -507,10 +509,9 @@ class ControlService:
 
     def _run_action(self, action: str, t: float) -> dict[str, Any]:
         if action == "start":
-            ctl = self.config.control
-            heavy = self._heavy_loss(ctl.loss_fault, ctl.loss_fault_min_packets)
-            if heavy is not None and self.machine.state is State.IDLE:
-                raise RequestRefusedError(f"start refused: {heavy}")  # it would FAULT at once
+            if self._heavy_loss is not None and self.machine.state is State.IDLE:
+                # it would FAULT at once
+                raise RequestRefusedError(f"start refused: {self._heavy_loss}")
             link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
             tr = self.machine.start(t, link_ok=link_ok)
             self.reference.restart_at(self.engine.model.model().x)

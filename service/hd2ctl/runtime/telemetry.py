@@ -10,14 +10,28 @@ can never slow the loop. The frame schema is documented in docs/api.md ("Telemet
 from __future__ import annotations
 
 import math
+import queue
 import threading
 from collections import deque
+from collections.abc import Iterator
 from itertools import islice
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 Frame = dict[str, Any]
+_T = TypeVar("_T")
+
+
+def drain(q: queue.SimpleQueue[_T]) -> Iterator[_T]:
+    """Everything on ``q`` now, without blocking. The threads that feed the loop's frames
+    onward poll with it: a blocking get() would wake them (and hand them the GIL) on every
+    tick the loop puts."""
+    while True:
+        try:
+            yield q.get_nowait()
+        except queue.Empty:
+            return
 
 
 class TelemetryHub:

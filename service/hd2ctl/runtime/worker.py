@@ -33,6 +33,7 @@ from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request, dum
 from hd2ctl.runtime.recording import RecordingFeed
 from hd2ctl.runtime.safety import TransitionRefusedError
 from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
+from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger("hd2ctl.worker")
 
@@ -82,11 +83,8 @@ class _FrameSink:
 
     def _flush(self) -> None:
         batch: list[dict[str, Any]] = []
-        while True:
-            try:
-                batch.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
+        for frame in drain(self._queue):  # polled (telemetry.drain), not woken per tick
+            batch.append(frame)
             if len(batch) == self.BATCH:
                 self._send(batch)
                 batch = []
