@@ -470,6 +470,29 @@ class Case:
             len(after),
         )
 
+    def check_robot_stopped_within_watchdog(
+        self, tripped: dict[str, Any] | None, watchdog: float, period: float = PERIOD
+    ) -> None:
+        """On the robot's own clock: its watchdog stopped the motors no sooner than its time
+        after the last command it took and at the first sample boundary after that (so within
+        one period more), with 0 V applied. ``tripped`` is the emulator's status at the first
+        poll that saw the trip. Independent of how promptly the test's polls were answered."""
+        fw = tripped["firmware"] if tripped is not None else {}
+        last, at = fw.get("last_command_t_s"), fw.get("tripped_at_t_s")
+        silence = None if last is None or at is None else at - last
+        self.check(
+            "robot_stopped_within_watchdog",
+            silence is not None
+            and watchdog <= silence <= watchdog + period + 1e-5
+            and fw["u_applied"] == [0.0, 0.0],
+            {
+                "last_command_t_s": last,
+                "tripped_at_t_s": at,
+                "silence_s": silence,
+                "u": fw.get("u_applied"),
+            },
+        )
+
     def check_tracking(self, figures: dict[str, Any], label: str = "tracking") -> None:
         ok = (
             figures["rmse_x"] is not None

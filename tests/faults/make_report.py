@@ -70,11 +70,12 @@ def _did_text(r: dict[str, Any]) -> str:
 
 
 def _robot(r: dict[str, Any]) -> str:
-    trip = r.get("robot_trip")
-    if trip and "u_at_trip" in trip and trip.get("before_s") is not None:
-        return f"watchdog tripped {_ms(trip['before_s'])} after the cut, 0 V"
-    if trip and "u" in trip and trip.get("before_s") is not None:
-        return f"watchdog tripped {_ms(trip['before_s'])} after the kill, 0 V"
+    watchdog = r.get("checks", {}).get("robot_stopped_within_watchdog", {}).get("detail") or {}
+    if watchdog.get("silence_s") is not None:
+        return (
+            f"watchdog tripped {_ms(watchdog['silence_s'])} after the last command it got "
+            f"(robot clock), u = {watchdog.get('u')}"
+        )
     if "robot_after" in r:
         a = r["robot_after"]
         return f"u = {a['u_applied']}, stopped: {a['motors_stopped']}"

@@ -66,21 +66,18 @@ def _running_start(svc: Svc, tries: int = 3) -> str:
     raise AssertionError(f"no run stayed RUNNING for 1.5 s: {svc.status()}")
 
 
-def _wait_trip(emu: Emu, t_from: float, timeout: float = 1.0) -> dict[str, Any]:
-    """Poll the robot until its watchdog trips; the bracket in emulator seconds from t_from."""
+def _wait_trip(emu: Emu, t_from: float, timeout: float = 1.0) -> dict[str, Any] | None:
+    """Poll the robot until its watchdog trips: its status then (None on timeout), with the
+    bracket of the trip in emulator seconds from t_from under "bracket"."""
     prev = emu.status()
     t_end = prev["t"] + timeout
     while True:
         st = emu.status()
         if st["watchdog_tripped"]:
-            return {
-                "after_s": prev["t"] - t_from,
-                "before_s": st["t"] - t_from,
-                "u": st["firmware"]["u_applied"],
-                "poll_gap_s": st["t"] - prev["t"],
-            }
+            st["bracket"] = {"after_s": prev["t"] - t_from, "before_s": st["t"] - t_from}
+            return st
         if st["t"] > t_end:
-            return {"after_s": None, "before_s": None, "u": st["firmware"]["u_applied"]}
+            return None
         prev = st
 
 
@@ -185,16 +182,13 @@ def test_the_service_killed_mid_run_leaves_a_readable_recording_and_a_stopped_ro
             wait_until(lambda: not _alive(control_pid), 5)
         finally:
             kill_group(svc.proc)
-    case["robot_trip"] = trip
+    case["robot_trip"] = trip["bracket"] if trip is not None else None
+    if trip is not None and trip["firmware"]["last_command_t_s"] is not None:
+        # commands still in flight when the signal landed
+        case["last_command_after_kill_s"] = trip["firmware"]["last_command_t_s"] - t_kill
     case["last_frame_seen"] = last_seen
     case["did"] = "killed while RUNNING (both processes at once: no zero-volt command sent)"
-    case.check(
-        "robot_stopped_within_watchdog",
-        trip["before_s"] is not None
-        and trip["before_s"] <= WATCHDOG + 2 * PERIOD + trip["poll_gap_s"]
-        and trip["u"] == [0.0, 0.0],
-        trip,
-    )
+    case.check_robot_stopped_within_watchdog(trip, WATCHDOG)
     path = svc.record_dir / f"{rid}.mcap"
     listed = {r.id: r for r in list_recordings(svc.record_dir)}
     case["listed_complete"] = listed[rid].complete if rid in listed else None

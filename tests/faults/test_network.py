@@ -242,6 +242,7 @@ def _poll_robot(emu: Emu, until: float) -> list[dict[str, Any]]:
                 "tripped": st["watchdog_tripped"],
                 "stopped": st["motors_stopped"],
                 "u": st["firmware"]["u_applied"],
+                "firmware": st["firmware"],
             }
         )
         if st["t"] >= until:
@@ -252,11 +253,12 @@ def _trip_time(polls: list[dict[str, Any]], t_cut: float) -> dict[str, Any]:
     """When the watchdog tripped, bracketed by two polls, relative to the cut (s)."""
     first = next((i for i, p in enumerate(polls) if p["t"] > t_cut and p["tripped"]), None)
     if first is None or first == 0:
-        return {"after_s": None, "before_s": None, "u_at_trip": None}
+        return {"after_s": None, "before_s": None, "u_at_trip": None, "status": None}
     return {
         "after_s": polls[first - 1]["t"] - t_cut,
         "before_s": polls[first]["t"] - t_cut,
         "u_at_trip": polls[first]["u"],
+        "status": {"firmware": polls[first]["firmware"]},
     }
 
 
@@ -316,14 +318,10 @@ def test_a_blackout_stops_the_robot_within_its_watchdog_time_and_faults_the_serv
     reasons = run.fault_reasons()
     case.check("service_faulted", bool(reasons) and expected in reasons[0], reasons)
     # the robot: tripped no sooner than its watchdog time after the last command and at the
-    # sample boundary after it, seen by the first poll after that (polls ~1 ms apart)
-    case.check(
-        "robot_stopped_within_watchdog",
-        trip["before_s"] is not None
-        and trip["before_s"] <= WATCHDOG + 2 * PERIOD + extra["max_poll_gap_s"]
-        and trip["u_at_trip"] == [0.0, 0.0],
-        trip,
-    )
+    # sample boundary after it (its own clock), and after the cut (the polls' bracket)
+    status = trip.pop("status")
+    case.check_robot_stopped_within_watchdog(status, WATCHDOG)
+    case.check("robot_tripped_after_the_cut", (trip["after_s"] or -1.0) >= 0.0, trip)
     case.check(
         "robot_not_driven_after_the_blackout",
         not extra["robot_moved_after_blackout"],

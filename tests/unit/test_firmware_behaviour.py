@@ -105,6 +105,21 @@ def test_watchdog_zeroes_the_motors_when_commands_stop() -> None:
     assert fw.status().motors_stopped
 
 
+def test_status_reports_the_last_command_time_and_the_boundary_where_the_watchdog_tripped() -> None:
+    fw = _fw(watchdog_s=0.1)
+    assert fw.status().last_command_t_s is None and fw.status().tripped_at_t_s is None
+    fw.receive(_cmd(1), 4200)
+    while not fw.status().watchdog_tripped or fw.status().tripped_at_t_s is None:
+        _tick(fw)
+    st = fw.status()
+    assert st.last_command_t_s == pytest.approx(0.0042)
+    assert st.tripped_at_t_s is not None and st.tripped_at_t_s * 1e6 % PERIOD_US == 0
+    silence = st.tripped_at_t_s - st.last_command_t_s
+    assert 0.1 < silence <= 0.1 + PERIOD_US * 1e-6  # the first boundary past the watchdog time
+    _tick(fw)
+    assert fw.status().tripped_at_t_s == st.tripped_at_t_s  # stays at the trip, not each tick
+
+
 def test_tripped_watchdog_is_not_cleared_by_a_stale_command_only_by_a_fresh_one() -> None:
     fw = _fw(watchdog_s=0.01)
     fw.receive(_cmd(5), 0)

@@ -139,6 +139,8 @@ class FirmwareStatus:
     watchdog_s: float
     motors_enabled: bool
     watchdog_tripped: bool
+    last_command_t_s: float | None
+    tripped_at_t_s: float | None
     estop_latched: bool
     u_applied: tuple[float, float]
     applied_command_seq: int | None
@@ -167,6 +169,8 @@ class FirmwareStatus:
             "motors_enabled": self.motors_enabled,
             "motors_stopped": self.motors_stopped,
             "watchdog_tripped": self.watchdog_tripped,
+            "last_command_t_s": self.last_command_t_s,
+            "tripped_at_t_s": self.tripped_at_t_s,
             "estop_latched": self.estop_latched,
             "u_applied": list(self.u_applied),
             "applied_command_seq": self.applied_command_seq,
@@ -253,6 +257,7 @@ class Firmware:
         self._newest: _Newest | None = None
         self._last_fresh_us: int | None = None
         self._tripped = True
+        self._tripped_at_us: int | None = None  # the boundary where it last tripped
         self._estop = False
         self._reset_odometry = False
         self._received = 0
@@ -312,6 +317,8 @@ class Firmware:
             watchdog_s=self._watchdog_us / 1e6,
             motors_enabled=self._motors_on,
             watchdog_tripped=self._tripped,
+            last_command_t_s=None if self._last_fresh_us is None else self._last_fresh_us * 1e-6,
+            tripped_at_t_s=None if self._tripped_at_us is None else self._tripped_at_us * 1e-6,
             estop_latched=self._estop,
             u_applied=self._u,
             applied_command_seq=None if self._applied_seq_now == NO_SEQ else self._applied_seq_now,
@@ -541,9 +548,12 @@ class Firmware:
 
     def _start_interval(self, now_us: int, boundary: int) -> None:
         """Choose the voltages of the interval that starts at ``boundary``."""
+        was_tripped = self._tripped
         self._tripped = (
             self._last_fresh_us is None or now_us - self._last_fresh_us > self._watchdog_us
         )
+        if self._tripped and not was_tripped:
+            self._tripped_at_us = boundary
         flags = StatusFlags(0)
         u = (0.0, 0.0)
         seq = NO_SEQ
