@@ -92,16 +92,36 @@ class ControlSection(_Section):
     divergence_resets: int = Field(
         20, ge=1, description="identifier neuron resets in storm_window = numeric FAULT"
     )
+    loss_tolerated: float = Field(
+        0.2,
+        gt=0.0,
+        lt=1.0,
+        description="the loss (either direction) the loop runs through: the sequential loss "
+        "test's p0",
+    )
     loss_fault: float = Field(
-        0.35,
+        0.5,
         ge=0.0,
-        le=1.0,
-        description="loss in either direction over the link monitor's window at or above "
-        "this faults a running robot (0 = off)",
+        lt=1.0,
+        description="the loss (either direction) that faults a running robot and refuses a "
+        "start: the test's p1, above loss_tolerated (0 = off)",
     )
-    loss_fault_min_packets: int = Field(
-        100, ge=1, description="the window must hold this many packets before loss_fault acts"
+    loss_evidence: float = Field(
+        30.0,
+        gt=0.0,
+        le=1000.0,
+        description="log-likelihood ratio (nats) for loss_fault against loss_tolerated at "
+        "which the test decides: about 135 packets at 50 % loss with the defaults",
     )
+
+    @model_validator(mode="after")
+    def _loss_rates_ordered(self) -> ControlSection:
+        if self.loss_fault and self.loss_fault <= self.loss_tolerated:
+            raise ValueError(
+                f"loss_fault ({self.loss_fault:g}) must be above loss_tolerated "
+                f"({self.loss_tolerated:g}), or 0 to turn the loss guard off"
+            )
+        return self
 
 
 class ReferenceSection(_Section):

@@ -114,9 +114,10 @@ def test_the_loop_keeps_tracking_through_loss_bursts_duplicates_and_reordering(
 def test_at_50_percent_loss_the_service_faults_and_stops_the_robot(rig: Rig) -> None:
     """50 % independent loss each way, from 2 s into a run: a command still reaches the robot
     every 6 ms on average and telemetry the laptop as often, so neither watchdog (silence for
-    0.1 s: probability 0.5^33 per window) fires. The loss guard does: loss at or above
-    control.loss_fault (35 %) over the link monitor's 2 s window faults the run, and the
-    zero-volt commands that follow reach the robot (half of them do)."""
+    0.1 s: probability 0.5^33 per window) fires. The loss guard does: the link monitor's
+    sequential test (50 % against the 20 % the loop runs through, 30 nats) decides after
+    about 135 telemetry packets, 0.4 s at 3 ms, and the zero-volt commands that follow
+    reach the robot (half of them do)."""
     case = Case(
         "loss_50", "network", "Bernoulli loss 50 % each direction, from 2 s into the run",
         loss=0.5,
@@ -151,13 +152,13 @@ def test_at_50_percent_loss_the_service_faults_and_stops_the_robot(rig: Rig) -> 
     reasons = run.fault_reasons()
     case.check("service_faulted", bool(reasons) and "link loss" in reasons[0], reasons)
     after_s = extra["robot_at_0_V_after_s"]
-    # the 2 s window's loss crosses 35 % about 1.4 s after a 50 % onset; the snapshot the
-    # guard reads is refreshed at 10 Hz
+    # 135 +- 40 packets at 3 ms is 0.3-0.5 s; the bound leaves room for a stalled VM (the
+    # 2 s window average this test replaced took 1.4 s)
     case.check(
         "robot_stopped_and_stayed_stopped",
         extra["robot_driven_at_onset"]
         and after_s is not None
-        and after_s <= 2.5
+        and after_s <= 1.0
         and extra["robot_stayed_at_0_V"],
         [after_s, extra["robot_stayed_at_0_V"]],
     )
@@ -449,8 +450,17 @@ def test_a_flood_of_garbage_datagrams_is_counted_per_reason_and_the_loop_keeps_i
                 for _ in range(n // 20):
                     emu.control({"cmd": "inject", "hex": data.hex(), "count": 20})
                     time.sleep(0.005)
-        time.sleep(0.5)
-        after = svc.link()["dropped_total"]
+        injected = {r: (per_reason // len(p)) // 20 * 20 * len(p) for r, p in garbage.items()}
+
+        def counted() -> dict[str, int]:
+            now = svc.link()["dropped_total"]
+            return {r: now[r] - mid[r] for r in garbage}
+
+        # the link snapshot is 10 Hz and the emulator sends what it injects through its own
+        # loop: wait for the counts (3 s at most) rather than a fixed time
+        t_wait = time.monotonic() + 3.0
+        while counted() != injected and time.monotonic() < t_wait:
+            time.sleep(0.05)
         k2 = _kernel_drops(port)
         return {
             "windows": (t_flood - flood_s, t_flood, t_flood_end),
@@ -458,10 +468,8 @@ def test_a_flood_of_garbage_datagrams_is_counted_per_reason_and_the_loop_keeps_i
             "wrong_source": mid["wrong_source"] - before["wrong_source"],
             "kernel_drops_flood": k1 - k0,
             "kernel_drops_inject": k2 - k1,
-            "per_reason": {r: after[r] - mid[r] for r in garbage},
-            "injected_per_reason": {
-                r: (per_reason // len(p)) // 20 * 20 * len(p) for r, p in garbage.items()
-            },
+            "per_reason": counted(),
+            "injected_per_reason": injected,
         }
 
     run, extra = impaired_run(rig, case, lambda emu: None, during=during)

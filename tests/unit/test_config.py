@@ -47,6 +47,8 @@ def test_environment_overrides_the_file_and_flags_override_both(tmp_path: Path) 
         ("", {"HD2CTL_SERVICE_WARP": "1"}, "service.warp"),
         ("", {"HD2CTL_PORT": "eighty"}, "service.port"),
         ("[service\n", {}, "not valid TOML"),
+        ("[control]\nloss_fault = 0.15\n", {}, "must be above loss_tolerated"),
+        ("[control]\nloss_evidence = 0\n", {}, "control.loss_evidence"),
     ],
 )
 def test_a_bad_value_is_an_error_naming_the_key(

@@ -19,6 +19,10 @@ Definitions (all times in seconds, fractions in [0, 1]):
   first telemetry (cumulative) or across the window.
 * bursts: each forward gap of ``k >= 1`` telemetry sequence numbers is one burst of length
   ``k`` (downlink only: the robot reports uplink loss as counters, which do not show bursts).
+* loss evidence: per direction, the CUSUM of :mod:`hd2ctl.link.loss_test` (nats for loss
+  ``loss_fault`` against ``loss_tolerated``), fed by the same gaps and arrivals (downlink) and
+  by the changes of the robot's counters (uplink). It decides nothing here: the service faults
+  a run when either reaches ``loss_evidence``.
 * reordered: a packet older than the newest one and not seen before; duplicate: seen before.
 * jitter: the RFC 3550 §6.4.1 / A.8 interarrival jitter ``J += (|D| - J) / 16`` with
   ``D = (R_j - R_i) - (S_j - S_i)``, R the laptop's arrival times and S the robot's sample
@@ -50,6 +54,8 @@ from types import MappingProxyType
 from typing import Any, Final
 
 import numpy as np
+
+from hd2ctl.link.loss_test import LossCusum, LossTestConfig
 
 _SEQ_MOD: Final = 1 << 32
 _SEQ_HALF: Final = 1 << 31
@@ -92,6 +98,8 @@ class MonitorConfig:
         rtt_degraded_s: p95 RTT above this means DEGRADED, s.
         recover_hold_s: a better state must hold this long before it is entered, s.
         max_samples: bound on the samples kept per window (memory guard).
+        loss_tolerated, loss_fault, loss_evidence: the sequential loss test's p0, p1 and h
+            (:class:`hd2ctl.link.loss_test.LossTestConfig`).
     """
 
     window_s: float = 2.0
@@ -101,6 +109,9 @@ class MonitorConfig:
     rtt_degraded_s: float = 0.050
     recover_hold_s: float = 0.5
     max_samples: int = 20_000
+    loss_tolerated: float = 0.2
+    loss_fault: float = 0.5
+    loss_evidence: float = 30.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -113,6 +124,12 @@ class MonitorConfig:
             raise ValueError(f"MonitorConfig.loss_degraded must be <= 1, got {self.loss_degraded}")
         if self.gap_degraded_s > self.lost_after_s:
             raise ValueError("MonitorConfig.gap_degraded_s must be <= lost_after_s")
+        _ = self.loss_test  # LossTestConfig checks that the three fit together
+
+    @property
+    def loss_test(self) -> LossTestConfig:
+        """The sequential loss test's settings (p0, p1, h)."""
+        return LossTestConfig(self.loss_tolerated, self.loss_fault, self.loss_evidence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,6 +164,7 @@ class LinkSnapshot:
     down_loss: float | None
     down_loss_window: float | None
     down_expected_window: int  # the telemetry the window's loss is a share of
+    down_loss_evidence: float  # the sequential loss test's statistic, nats
     burst_count: int
     burst_mean: float | None
     burst_max: int
@@ -161,6 +179,7 @@ class LinkSnapshot:
     up_loss: float | None
     up_loss_window: float | None
     up_expected_window: int  # the commands the robot counted (received + missed) in the window
+    up_loss_evidence: float  # nats
     # latency
     rtt_samples: int
     rtt_last_s: float | None
@@ -262,6 +281,9 @@ class LinkMonitor:
         self._up_prior: tuple[int, int] = (0, 0)
         self._up_last: tuple[int, int] = (0, 0)
         self._up_win: deque[tuple[float, int, int]] = deque(maxlen=n)
+        # sequential loss tests (docs/link.md §2.1)
+        self.down_loss_test = LossCusum(self.config.loss_test)
+        self.up_loss_test = LossCusum(self.config.loss_test)
         # round-trip times
         self._rtt: deque[tuple[float, float]] = deque(maxlen=n)
         self._rtt_above = 0  # samples in the window above rtt_degraded_s
@@ -330,6 +352,9 @@ class LinkMonitor:
             counters = (int(commands_received), int(commands_missed))
             if self._up_base is None:
                 self._up_base = counters
+            else:
+                dr, dm = counters[0] - self._up_last[0], counters[1] - self._up_last[1]
+                self.up_loss_test.update(dm, dr)
             self._up_last = counters
             self._up_win.append((now, *counters))
         self._evict(now)
@@ -360,6 +385,8 @@ class LinkMonitor:
         self._up_base = None
         self._up_win.clear()
         self._prev_transit = None
+        self.down_loss_test.reset()
+        self.up_loss_test.reset()
         self._resyncs += 1
 
     def on_tick(self, now: float, *, fresh: bool) -> LinkState:
@@ -388,6 +415,7 @@ class LinkMonitor:
             self._first_ext = self._max_ext = seq
             self._seen = 1
             self._run_received = 1
+            self.down_loss_test.update(0, 1)
             return Arrival.NEW
         delta = (seq - self._max_ext) % _SEQ_MOD
         if 0 < delta < _SEQ_HALF:  # newer
@@ -399,6 +427,7 @@ class LinkMonitor:
             self._down_win.append((now, gap))
             self._down_win_gaps += gap
             self._down_win_recv += 1
+            self.down_loss_test.update(gap, 1)
             if gap > 0:
                 self._burst_count += 1
                 self._burst_total += gap
@@ -418,6 +447,7 @@ class LinkMonitor:
             self._down_win.append((now, -1))
             self._down_win_gaps -= 1
             self._down_win_recv += 1
+            self.down_loss_test.update(-1, 1)  # it filled a gap counted as lost
             return Arrival.LATE
         self._stale += 1
         self._stale_run += 1
@@ -570,6 +600,7 @@ class LinkMonitor:
             down_loss=_fraction(lost, expected),
             down_loss_window=self._down_loss_window(),
             down_expected_window=self._down_win_gaps + self._down_win_recv,
+            down_loss_evidence=self.down_loss_test.statistic,
             burst_count=self._burst_count,
             burst_mean=(self._burst_total / self._burst_count) if self._burst_count else None,
             burst_max=self._burst_max,
@@ -585,6 +616,7 @@ class LinkMonitor:
             up_loss=_fraction(up_m, up_r + up_m),
             up_loss_window=self._up_loss_window(),
             up_expected_window=self._up_window_counts()[1],
+            up_loss_evidence=self.up_loss_test.statistic,
             rtt_samples=len(self._rtt),
             rtt_last_s=self._rtt_last,
             rtt_min_s=rtt[0] if rtt else None,

@@ -186,11 +186,7 @@ class ControlService:
                 key=key,
                 sample_period_s=self.T,
                 watchdog_s=config.robot.watchdog,
-                # LOST when the robot's watchdog stops its motors, whatever robot.watchdog is
-                monitor=MonitorConfig(
-                    lost_after_s=config.robot.watchdog,
-                    gap_degraded_s=min(MonitorConfig().gap_degraded_s, config.robot.watchdog),
-                ),
+                monitor=_monitor_config(config),
             )
         )
         self.counters = _Counters()
@@ -208,7 +204,6 @@ class ControlService:
         # snapshots, replaced (never mutated) by the loop thread
         self._status: dict[str, Any] = {}
         self._link_snapshot: dict[str, Any] = {}
-        self._heavy_loss: str | None = None  # the loss guard's reason, with the snapshot
         self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
         self._reference_snapshot: dict[str, Any] = self._reference_dict()
         self.local_address: tuple[str, int] | None = None
@@ -309,7 +304,6 @@ class ControlService:
                 now = time.monotonic()
                 if now >= next_snapshot:  # ~10 Hz: link and status snapshots
                     self._link_snapshot = self.link.monitor.snapshot(now).as_dict()
-                    self._heavy_loss = self._loss_guard(self._link_snapshot)
                     self._publish_status()
                     next_snapshot = now + 0.1
         finally:
@@ -400,10 +394,11 @@ class ControlService:
             # command, towards a reference that has moved on.
             self._fault("robot watchdog tripped: no command reached the robot (uplink lost)", t)
             return
-        if self._heavy_loss is not None:
+        heavy_loss = self._heavy_loss()
+        if heavy_loss is not None:
             # the watchdogs detect silence, not loss: at 50 % independent loss each way a
             # command still reaches the robot every 6 ms on average and neither ever fires
-            self._fault(self._heavy_loss, t)
+            self._fault(heavy_loss, t)
             return
         if resets >= ctl.divergence_resets:
             # neurons whose weights left their bound, over and over: the model the
@@ -421,23 +416,22 @@ class ControlService:
         if missed >= ctl.storm_misses:
             self._fault(f"deadline-miss storm: {missed} missed in {ctl.storm_window:g} s", t)
 
-    def _loss_guard(self, snap: dict[str, Any]) -> str | None:
-        """The fault reason when the window loss of either direction in the link snapshot
-        is at or above ``control.loss_fault``, else None (run with each ~10 Hz snapshot)."""
-        threshold = self.config.control.loss_fault
-        min_packets = self.config.control.loss_fault_min_packets
-        if threshold <= 0:
+    def _heavy_loss(self) -> str | None:
+        """The fault reason while the link monitor's sequential loss test decides for
+        ``control.loss_fault`` in either direction, else None (O(1): run every tick)."""
+        ctl = self.config.control
+        if not ctl.loss_fault:
             return None
-        window = self.link.monitor.config.window_s
-        for direction, loss_key, n_key in (
-            ("downlink (telemetry)", "down_loss_window", "down_expected_window"),
-            ("uplink (commands)", "up_loss_window", "up_expected_window"),
+        mon = self.link.monitor
+        for direction, test in (
+            ("downlink (telemetry)", mon.down_loss_test),
+            ("uplink (commands)", mon.up_loss_test),
         ):
-            loss, n = snap.get(loss_key), snap.get(n_key) or 0
-            if loss is not None and n >= min_packets and loss >= threshold:
+            if test.decided:
                 return (
-                    f"link loss: {loss:.0%} of the {direction} over the last {window:g} s "
-                    f"(control.loss_fault = {threshold:g})"
+                    f"link loss: the {direction} is losing about {ctl.loss_fault:.0%} or more, "
+                    f"not {ctl.loss_tolerated:.0%} (sequential test: {test.statistic:.0f} nats, "
+                    f"control.loss_evidence = {ctl.loss_evidence:g})"
                 )
         return None
 
@@ -509,9 +503,10 @@ class ControlService:
 
     def _run_action(self, action: str, t: float) -> dict[str, Any]:
         if action == "start":
-            if self._heavy_loss is not None and self.machine.state is State.IDLE:
+            heavy_loss = self._heavy_loss()
+            if heavy_loss is not None and self.machine.state is State.IDLE:
                 # it would FAULT at once
-                raise RequestRefusedError(f"start refused: {self._heavy_loss}")
+                raise RequestRefusedError(f"start refused: {heavy_loss}")
             link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
             tr = self.machine.start(t, link_ok=link_ok)
             self.reference.restart_at(self.engine.model.model().x)
@@ -632,6 +627,20 @@ class ControlService:
                 "missed": self.loop.missed,
             },
         }
+
+
+def _monitor_config(config: ServiceConfig) -> MonitorConfig:
+    """LOST when the robot's watchdog stops its motors, whatever robot.watchdog is; the loss
+    test's settings from [control] (the monitor's defaults while the loss guard is off)."""
+    watchdog, ctl = config.robot.watchdog, config.control
+    default = MonitorConfig()
+    return MonitorConfig(
+        lost_after_s=watchdog,
+        gap_degraded_s=min(default.gap_degraded_s, watchdog),
+        loss_tolerated=ctl.loss_tolerated if ctl.loss_fault else default.loss_tolerated,
+        loss_fault=ctl.loss_fault or default.loss_fault,
+        loss_evidence=ctl.loss_evidence,
+    )
 
 
 def _fmt(addr: tuple[str, int] | None) -> str | None:
