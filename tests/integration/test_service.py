@@ -304,6 +304,8 @@ def test_status_loop_link_and_metrics_have_the_documented_shape(
         ln = c.get("/api/link").json()
         assert {"rtt_s", "loss", "dropped_total"} <= ln.keys()
         assert {"down", "up"} <= ln["loss"].keys()
+        assert 0.0 <= ln["loss"]["down_evidence"] < 30.0  # a clean link: no heavy loss
+        assert 0.0 <= ln["loss"]["up_evidence"] < 30.0
         assert "bad_crc" in ln["dropped_total"]
         m = c.get("/metrics")
         assert m.status_code == 200 and m.headers["content-type"].startswith("text/plain")

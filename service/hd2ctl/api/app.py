@@ -271,6 +271,9 @@ def create_app(
                     "up": s.get("up_loss"),
                     "down_window": s.get("down_loss_window"),
                     "up_window": s.get("up_loss_window"),
+                    # the heavy-loss guard's sequential tests, nats (docs/link.md §2.1)
+                    "down_evidence": s.get("down_loss_evidence"),
+                    "up_evidence": s.get("up_loss_evidence"),
                 },
                 "jitter_s": s.get("jitter_s"),
                 "measurement_age_s": {
