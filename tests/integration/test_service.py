@@ -310,6 +310,7 @@ def test_status_loop_link_and_metrics_have_the_documented_shape(
         m = c.get("/metrics")
         assert m.status_code == 200 and m.headers["content-type"].startswith("text/plain")
         assert "hd2ctl_ticks_total" in m.text and "hd2ctl_tick_lateness_seconds_bucket" in m.text
+        assert 'hd2ctl_link_loss_evidence_nats{direction="down"}' in m.text
         assert c.get("/openapi.json").json()["paths"].keys() >= {
             "/api/status",
             "/api/reference",

@@ -90,6 +90,16 @@ class _ServiceCollector(Collector):
             if v is not None:
                 loss.add_metric([d], float(v))
         yield loss
+        evidence = GaugeMetricFamily(
+            "hd2ctl_link_loss_evidence_nats",
+            "the heavy-loss guard's sequential test statistic (FAULT at control.loss_evidence)",
+            labels=["direction"],
+        )
+        for d in ("down", "up"):
+            v = link.get(f"{d}_loss_evidence")
+            if v is not None:
+                evidence.add_metric([d], float(v))
+        yield evidence
         jitter = link.get("jitter_s")
         if jitter is not None:
             yield GaugeMetricFamily(
