@@ -22,6 +22,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -528,7 +529,6 @@ def test_tick_schema_for_describes_the_frame() -> None:
     assert props["x"]["properties"]["x0"] == {"type": "number"}
     assert props["x_ref"] == {"type": "array", "items": {"type": "number"}}
     assert props["link"]["properties"]["state"] == {"type": "string"}
-    jsonschema = pytest.importorskip("jsonschema")
     for i in (0, 1, 1000):
         jsonschema.validate(frame(i), schema)
 
