@@ -290,3 +290,17 @@ def test_hello_ack_seq_counts_for_order_not_as_a_lost_telemetry() -> None:
     assert mon.on_robot_packet(0.001, seq=1) is Arrival.NEW
     mon.on_telemetry(0.003, seq=2, sample_time_s=T)
     assert mon.snapshot(0.003).down_lost == 0
+
+
+def test_a_capture_reports_what_snapshot_reports_and_is_not_changed_by_later_traffic() -> None:
+    mon = LinkMonitor(MonitorConfig(window_s=100.0))
+    now = _feed(
+        mon, list(range(300)), owd=0.004, arrival_jitter=[1e-4 * (k % 7) for k in range(300)]
+    )
+    capture = mon.capture(now)
+    assert capture.snapshot() == mon.snapshot(now)
+    before = capture.snapshot()
+    _feed(mon, list(range(300, 600)), owd=0.030)  # a slower link afterwards
+    assert capture.snapshot() == before  # the capture holds copies of the windows
+    assert mon.snapshot(now + 1.0).rtt_max_s == pytest.approx(0.060)
+    assert before.rtt_max_s is not None and before.rtt_max_s < 0.01

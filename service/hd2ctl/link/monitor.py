@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
 from types import MappingProxyType
@@ -209,7 +209,7 @@ class LinkSnapshot:
         return d
 
 
-def _percentiles(values: deque[tuple[float, float]]) -> tuple[float, ...] | None:
+def _percentiles(values: Sequence[tuple[float, float]]) -> tuple[float, ...] | None:
     if not values:
         return None
     arr = np.fromiter((v for _, v in values), dtype=np.float64, count=len(values))
@@ -574,6 +574,13 @@ class LinkMonitor:
 
     def snapshot(self, now: float) -> LinkSnapshot:
         """Every figure at ``now`` (advances the state machine first)."""
+        return self.capture(now).snapshot()
+
+    def capture(self, now: float) -> LinkCapture:
+        """What :meth:`snapshot` reports, with the two windows of samples copied but not yet
+        reduced to percentiles. Taking it costs two C-level deque copies, not the ~0.3 ms
+        (more on a loaded machine) of the percentiles, so the control thread can take it
+        and leave :meth:`LinkCapture.snapshot` to another thread."""
         state = self.update(now)
         expected = self._prior_expected
         if self._first_ext is not None:
@@ -581,11 +588,8 @@ class LinkMonitor:
         received = self._prior_received + self._run_received
         lost = max(0, expected - received)
         up_r, up_m = self._up_totals()
-        rtt = _percentiles(self._rtt)
-        ages = _percentiles(self._ages)
         bursts_win = [g for _, g in self._burst_win]
-        one_way = self._one_way(now)
-        return LinkSnapshot(
+        scalars: dict[str, Any] = dict(
             t=now,
             state=state,
             time_in_state_s=now - self._state_since,
@@ -619,26 +623,46 @@ class LinkMonitor:
             up_loss_evidence=self.up_loss_test.statistic,
             rtt_samples=len(self._rtt),
             rtt_last_s=self._rtt_last,
+            one_way_s=self._one_way(now),
+            ticks=self._ticks,
+            stale_ticks=self._stale_ticks,
+            max_stale_run=self._max_stale_run,
+            age_last_s=self._age_last,
+            drops=MappingProxyType(dict(self._drops)),
+            drops_total=sum(self._drops.values()),
+        )
+        return LinkCapture(MappingProxyType(scalars), list(self._rtt), list(self._ages))
+
+
+@dataclass(frozen=True, slots=True)
+class LinkCapture:
+    """The monitor's figures at one instant (:meth:`LinkMonitor.capture`): every
+    :class:`LinkSnapshot` field but the window percentiles, which :meth:`snapshot` computes
+    from the copied (time, value) samples of the RTT and measurement-age windows."""
+
+    scalars: Mapping[str, Any]
+    rtt: list[tuple[float, float]]
+    ages: list[tuple[float, float]]
+
+    def snapshot(self) -> LinkSnapshot:
+        rtt = _percentiles(self.rtt)
+        ages = _percentiles(self.ages)
+        return LinkSnapshot(
+            **self.scalars,
             rtt_min_s=rtt[0] if rtt else None,
             rtt_median_s=rtt[1] if rtt else None,
             rtt_p95_s=rtt[2] if rtt else None,
             rtt_p99_s=rtt[3] if rtt else None,
             rtt_max_s=rtt[4] if rtt else None,
-            one_way_s=one_way,
-            ticks=self._ticks,
-            stale_ticks=self._stale_ticks,
-            max_stale_run=self._max_stale_run,
-            age_last_s=self._age_last,
             age_median_s=ages[1] if ages else None,
             age_p95_s=ages[2] if ages else None,
             age_max_s=ages[4] if ages else None,
-            drops=MappingProxyType(dict(self._drops)),
-            drops_total=sum(self._drops.values()),
         )
 
 
 __all__ = [
     "Arrival",
+    "LinkCapture",
     "LinkMonitor",
     "LinkSnapshot",
     "LinkState",

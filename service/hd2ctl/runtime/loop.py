@@ -210,7 +210,12 @@ class FixedPeriodLoop:
     def missed_in_last(self, seconds: float) -> int:
         """Missed-deadline events in the last ``seconds`` (for the deadline-storm guard)."""
         horizon = time.perf_counter() - seconds
-        return sum(1 for t in self._recent_missed if t >= horizon)
+        count = 0
+        for t in reversed(self._recent_missed):  # newest first: O(misses in the window)
+            if t < horizon:
+                break
+            count += 1
+        return count
 
     def stats(self) -> LoopStats:
         """Since the start; quantiles to within 6 % (runtime/histogram.py). Cheap (~0.1 ms)

@@ -25,6 +25,7 @@ import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -36,7 +37,7 @@ from hd2ctl.control.inverse_optimal import InverseOptimalController
 from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.identification.ekf import EkfParams
-from hd2ctl.link.monitor import LinkState, MonitorConfig
+from hd2ctl.link.monitor import LinkCapture, LinkState, MonitorConfig
 from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
@@ -203,7 +204,9 @@ class ControlService:
         self._error: BaseException | None = None
         # snapshots, replaced (never mutated) by the loop thread
         self._status: dict[str, Any] = {}
-        self._link_snapshot: dict[str, Any] = {}
+        self._link_capture: LinkCapture | None = None
+        self._link_scalars: Mapping[str, Any] = {}  # the capture's, for the frames
+        self._link_stats: tuple[LinkCapture | None, dict[str, Any]] = (None, {})
         self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
         self._reference_snapshot: dict[str, Any] = self._reference_dict()
         self.local_address: tuple[str, int] | None = None
@@ -249,7 +252,14 @@ class ControlService:
         return self.loop.stats()
 
     def link_stats(self) -> dict[str, Any]:
-        return self._link_snapshot
+        """The newest link capture as a dict, its percentiles computed here, in the caller's
+        thread (the worker's snapshot thread), not in the control thread."""
+        capture = self._link_capture
+        done_for, stats = self._link_stats
+        if capture is not None and capture is not done_for:
+            stats = capture.snapshot().as_dict()
+            self._link_stats = (capture, stats)
+        return stats
 
     def gains(self) -> dict[str, Any]:
         return self._gains
@@ -303,7 +313,9 @@ class ControlService:
                 self._tick()
                 now = time.monotonic()
                 if now >= next_snapshot:  # ~10 Hz: link and status snapshots
-                    self._link_snapshot = self.link.monitor.snapshot(now).as_dict()
+                    capture = self.link.monitor.capture(now)  # cheap: no percentiles here
+                    self._link_scalars = capture.scalars
+                    self._link_capture = capture
                     self._publish_status()
                     next_snapshot = now + 0.1
         finally:
@@ -616,11 +628,11 @@ class ControlService:
             "delay_ticks": out.delay_ticks,
             "link": {
                 "state": str(self.link.monitor.state),
-                "rtt_s": self._link_snapshot.get("rtt_last_s"),
-                "loss_down": self._link_snapshot.get("down_loss_window"),
-                "loss_up": self._link_snapshot.get("up_loss_window"),
-                "jitter_s": self._link_snapshot.get("jitter_s"),
-                "age_s": self._link_snapshot.get("age_last_s"),
+                "rtt_s": self._link_scalars.get("rtt_last_s"),
+                "loss_down": self._link_scalars.get("down_loss_window"),
+                "loss_up": self._link_scalars.get("up_loss_window"),
+                "jitter_s": self._link_scalars.get("jitter_s"),
+                "age_s": self._link_scalars.get("age_last_s"),
             },
             "loop": {
                 "lateness_s": round(self.loop.last_lateness, 7),
