@@ -2,8 +2,8 @@
 
 The control thread takes a :class:`LinkCapture` (``LinkMonitor.capture``) every 0.1 s and
 another thread reduces it to a :class:`LinkSnapshot` (the RTT and measurement-age
-percentiles). This prints both costs, and the cost of the whole snapshot, which the control
-thread paid before (commit 9129759 and earlier), for a monitor whose 2 s windows are full at
+percentiles). This prints both costs, and the whole snapshot in one call (what the control
+thread paid every 0.1 s up to commit 9129759), for a monitor whose 2 s windows are full at
 T = 1 ms and 3 ms.
 
     python tests/bench/bench_monitor.py [--repeats 2000]
@@ -54,17 +54,32 @@ def median_us(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
+def _median_due(mon: LinkMonitor, now: float) -> LinkMonitor:
+    """As at the service's 10 Hz: the one-way estimate's cached RTT median (refreshed every
+    50 ms) is always due by then, so every timed call recomputes it."""
+    mon._rtt_median_cache = (now, None)
+    return mon
+
+
 def cases(T: float) -> dict[str, Callable[[], object]]:
     mon, now = filled_monitor(T)
     cap = mon.capture(now)
     n = cap.scalars["rtt_samples"]
     ms = f"T = {T * 1e3:.0f} ms"
+
+    def capture() -> object:
+        return _median_due(mon, now).capture(now)
+
+    def reduce() -> object:
+        return cap.snapshot().as_dict()
+
+    def all_at_once() -> object:
+        return _median_due(mon, now).snapshot(now).as_dict()
+
     return {
-        f"{ms}, {n} RTT samples: capture (control thread)": lambda: mon.capture(now),
-        f"{ms}: capture.snapshot().as_dict() (snapshot thread)": lambda: cap.snapshot().as_dict(),
-        f"{ms}: snapshot(now).as_dict() (control thread before)": lambda: mon.snapshot(
-            now
-        ).as_dict(),
+        f"{ms}, {n} RTT samples: capture (control thread)": capture,
+        f"{ms}: capture.snapshot().as_dict() (snapshot thread)": reduce,
+        f"{ms}: snapshot(now).as_dict(), all in one call": all_at_once,
     }
 
 

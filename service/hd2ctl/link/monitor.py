@@ -50,6 +50,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
+from operator import itemgetter
 from types import MappingProxyType
 from typing import Any, Final
 
@@ -212,7 +213,7 @@ class LinkSnapshot:
 def _percentiles(values: Sequence[tuple[float, float]]) -> tuple[float, ...] | None:
     if not values:
         return None
-    arr = np.fromiter((v for _, v in values), dtype=np.float64, count=len(values))
+    arr = np.fromiter(map(itemgetter(1), values), dtype=np.float64, count=len(values))
     return tuple(float(p) for p in np.percentile(arr, [0.0, 50.0, 95.0, 99.0, 100.0]))
 
 
@@ -482,13 +483,15 @@ class LinkMonitor:
             self._ages.popleft()
 
     def _one_way(self, now: float) -> float | None:
-        """Median RTT / 2 over the window, recomputed at most every 50 ms: the median of a
-        few hundred samples costs ~0.3 ms, too much for every tick of a 3 ms loop."""
+        """Median RTT / 2 over the window, recomputed at most every 50 ms: the median of the
+        2000 samples of a 2 s window at 1 ms costs ~0.1-0.15 ms (tests/bench/bench_monitor.py
+        prints what a capture, which includes it when due, costs)."""
         if not self._rtt:
             return None
         t_cached, median = self._rtt_median_cache
         if median is None or now - t_cached >= _ONE_WAY_REFRESH_S or now < t_cached:
-            median = float(np.median(np.fromiter((v for _, v in self._rtt), dtype=np.float64)))
+            values = np.fromiter(map(itemgetter(1), self._rtt), np.float64, len(self._rtt))
+            median = float(np.median(values))
             self._rtt_median_cache = (now, median)
         return 0.5 * median
 
