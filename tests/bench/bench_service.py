@@ -115,11 +115,17 @@ def bare_loop(period: float, seconds: float) -> tuple[float, float, float, float
 
 
 def run_case(
-    period: float, n_clients: int, seconds: float, watchdog: float, storm_misses: int
+    period: float,
+    n_clients: int,
+    seconds: float,
+    watchdog: float,
+    storm_misses: int,
+    realtime_priority: int = 0,
 ) -> dict[str, object]:
     env = {
         "HD2CTL_ROBOT_WATCHDOG": str(watchdog),
         "HD2CTL_CONTROL_STORM_MISSES": str(storm_misses),
+        "HD2CTL_SERVICE_REALTIME_PRIORITY": str(realtime_priority),
     }
     with (
         tempfile.TemporaryDirectory() as tmp,
@@ -184,12 +190,20 @@ def main() -> None:
         help="missed deadlines within 1 s that fault the run (default: never; the service's "
         "default of 50 trips within seconds at 1 ms on a VM whose bare loop misses 5 %%)",
     )
+    ap.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        help="service.realtime_priority: the control thread SCHED_FIFO at this priority "
+        "(0 = off, the default; needs root or CAP_SYS_NICE)",
+    )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     print(f"machine: {machine()}; load average before: {os.getloadavg()}")
     print(
         f"robot watchdog and link-LOST time: {args.watchdog} s; "
-        f"deadline-miss storm: {args.storm_misses} in 1 s"
+        f"deadline-miss storm: {args.storm_misses} in 1 s; "
+        f"realtime priority: {args.realtime_priority or 'off'}"
     )
     results = []
     for period in args.periods:
@@ -201,7 +215,9 @@ def main() -> None:
             flush=True,
         )
         for n in (0, args.clients):
-            r = run_case(period, n, args.seconds, args.watchdog, args.storm_misses)
+            r = run_case(
+                period, n, args.seconds, args.watchdog, args.storm_misses, args.realtime_priority
+            )
             results.append(r)
             lp = r["loop"]
             lat = lp["lateness_s"]  # type: ignore[index]

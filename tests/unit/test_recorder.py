@@ -619,3 +619,20 @@ def test_uncompressed_and_lz4_recordings_read_back(tmp_path: Path) -> None:
         with open(cut, "r+b") as f:
             f.truncate(info.size_bytes - 1)
         assert read_ticks(cut).recovered == 50
+
+
+def test_ticks_given_as_encoded_json_read_back_like_ticks_given_as_dicts(tmp_path: Path) -> None:
+    from hd2ctl.runtime.ipc import dumps  # the frame sink's encoder (runtime/worker.py)
+
+    frames = [frame(i) for i in range(50)]
+    frames[7]["e"][0] = math.nan  # the encoder writes null, as the recorder's own does
+    with Recorder(tmp_path) as rec:
+        info = rec.start_run(CONFIG, t_ns=T0)
+        for i, f in enumerate(frames):
+            assert rec.write_tick(T0 + i * PERIOD_NS, dumps(f) if i % 2 else f)
+        rec.stop_run()
+    ticks = read_ticks(info.path)
+    assert ticks.complete and ticks.recovered == 50
+    expected = [dict(f) for f in frames]
+    expected[7] = {**frames[7], "e": [None, *frames[7]["e"][1:]]}
+    assert [m.data for m in ticks.messages] == expected

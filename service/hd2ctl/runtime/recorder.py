@@ -432,10 +432,13 @@ class Recorder:
 
     # -- the control loop's side -----------------------------------------------------------
 
-    def write_tick(self, t_ns: int, frame: Mapping[str, Any]) -> bool:
+    def write_tick(self, t_ns: int, frame: Mapping[str, Any] | bytes) -> bool:
         """Queue one tick frame (JSON-serialisable values) for /tick at log time ``t_ns``.
 
-        Returns True when queued, False when not recording or dropped (queue full).
+        ``frame`` may also be the frame already encoded as compact JSON (UTF-8 bytes, NaN
+        and infinities as null, as ``hd2ctl.runtime.ipc.dumps`` gives it): it is recorded
+        as it is, not encoded again. Returns True when queued, False when not recording or
+        dropped (queue full).
         """
         return self._submit(_TICK, t_ns, frame)
 
@@ -658,7 +661,7 @@ class Recorder:
     def _write_item(self, run: _Run, item: _Item) -> None:
         channel, t, seq, payload = item
         try:
-            data = _encode(payload)
+            data = payload if isinstance(payload, bytes) else _encode(payload)
         except (TypeError, ValueError) as exc:
             run.rejected += 1
             if run.rejected == 1:

@@ -1,10 +1,12 @@
 """Recording runs: the glue between the control loop and the recorder.
 
 A run is recorded from the tick the service enters RUNNING until one second after it leaves
-it (so the stop, the e-stop or the fault and what followed are in the file). The loop thread
-only puts frames and events on a queue (:meth:`RecordingFeed.tick`, never blocking); the
-feed's own thread starts and stops runs (file creation, the final summary) and hands items
-to the :class:`~hd2ctl.runtime.recorder.Recorder`, whose writer thread serialises them.
+it (so the stop, the e-stop or the fault and what followed are in the file). The producer, the
+control process's frame sink (runtime/worker.py), hands on what the loop thread queued, in the
+loop's order, with each frame's JSON; it only puts frames and events on a queue
+(:meth:`RecordingFeed.tick`, never blocking). The feed's own thread starts and stops runs
+(file creation, the final summary) and hands items to the
+:class:`~hd2ctl.runtime.recorder.Recorder`, whose writer thread writes them.
 """
 
 from __future__ import annotations
@@ -37,9 +39,12 @@ class RecordingFeed:
         self._thread.start()
         self.dropped_before_start = 0
 
-    # --- the loop's side (TickSink): never blocks -----------------------------------------
-    def tick(self, frame: dict[str, Any]) -> None:
-        self._queue.put(("tick", frame))
+    # --- the producer's side (TickSink): never blocks ----------------------------------------
+    def tick(self, frame: dict[str, Any], encoded: bytes | None = None) -> None:
+        """Queue one frame; ``encoded``, when given, is the frame as compact JSON, which the
+        recorder then writes as it is (the control process's frame sink encodes every frame
+        once, for the API process and for this)."""
+        self._queue.put(("tick", (frame, encoded)))
 
     def event(self, event: Event) -> None:
         self._queue.put(("event", {"t": event.t, "kind": event.kind, **event.detail}))
@@ -61,6 +66,7 @@ class RecordingFeed:
             kind, data = item
             try:
                 if kind == "tick":
+                    data, encoded = data
                     t = float(data["t"])
                     running = data["state"] == "RUNNING"
                     if running and not recording:
@@ -70,7 +76,7 @@ class RecordingFeed:
                     elif recording and not running:
                         left_running_at = t if left_running_at is None else left_running_at
                         if t - left_running_at > TAIL_S:
-                            rec.write_tick(int(t * 1e9), data)
+                            rec.write_tick(int(t * 1e9), encoded or data)
                             done = rec.stop_run()
                             recording = False
                             if done is not None:
@@ -79,7 +85,7 @@ class RecordingFeed:
                     elif running:
                         left_running_at = None
                     if recording:
-                        rec.write_tick(int(t * 1e9), data)
+                        rec.write_tick(int(t * 1e9), encoded or data)
                 elif kind == "event" and recording:
                     rec.write_event(int(float(data["t"]) * 1e9), data)
             except Exception:  # a recording failure must never stop the service

@@ -41,33 +41,40 @@ SNAPSHOT_PERIOD_S = 0.1
 
 
 class _FrameSink:
-    """Hands every frame to the API process in batches, off the loop thread.
+    """Hands every frame to the API process in batches, and to the recording, off the loop
+    thread.
 
-    The loop thread only puts the frame on a queue (:meth:`tick`, never blocks). A thread of
-    its own looks at the queue every ``POLL_S``, JSON-encodes what is there and sends it as
-    ``{"type": "frames", "frames": [...]}`` datagrams of at most ``BATCH`` frames, without
-    blocking: a datagram the API process has no room for is dropped and its frames counted in
-    :attr:`dropped`. Encoding in the loop thread cost about a tenth of the control process's
-    CPU at 1 ms (py-spy), on the tick's own time; polling rather than a blocking get() keeps
-    this thread from being woken, and handed the GIL, on every tick.
+    The loop thread only puts the frame (or event) on a queue (:meth:`tick`, :meth:`event`,
+    never block). A thread of its own looks at the queue every ``POLL_S``, JSON-encodes each
+    frame once and sends what is there as ``{"type": "frames", "frames": [...]}`` datagrams of
+    at most ``BATCH`` frames, without blocking: a datagram the API process has no room for is
+    dropped and its frames counted in :attr:`dropped`. The same bytes go to the recording
+    (``recording``), with the events, in the loop's order: the recorder does not encode the
+    frame a second time. Encoding in the loop thread cost about a tenth of the control
+    process's CPU at 1 ms (py-spy), on the tick's own time; polling rather than a blocking
+    get() keeps this thread from being woken, and handed the GIL, on every tick.
     """
 
     POLL_S = 0.005
     BATCH = 16
 
-    def __init__(self, sender: DatagramSender) -> None:
+    def __init__(self, sender: DatagramSender, recording: RecordingFeed | None = None) -> None:
         self._sender = sender
-        self._queue: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        self._recording = recording
+        self._queue: queue.SimpleQueue[tuple[dict[str, Any] | None, Event | None]] = (
+            queue.SimpleQueue()
+        )
         self._stop = threading.Event()
         self.dropped = 0
         self._thread = threading.Thread(target=self._main, name="hd2ctl-frames", daemon=True)
         self._thread.start()
 
     def tick(self, frame: dict[str, Any]) -> None:
-        self._queue.put(frame)
+        self._queue.put((frame, None))
 
     def event(self, event: Event) -> None:
-        pass  # events travel in the snapshots
+        if self._recording is not None:  # the API process gets events in the snapshots
+            self._queue.put((None, event))
 
     def close(self) -> None:
         """Send what is queued, then stop the thread."""
@@ -82,19 +89,27 @@ class _FrameSink:
                 return
 
     def _flush(self) -> None:
-        batch: list[dict[str, Any]] = []
-        for frame in drain(self._queue):  # polled (telemetry.drain), not woken per tick
-            batch.append(frame)
+        batch: list[bytes] = []
+        recording = self._recording
+        for frame, event in drain(self._queue):  # polled (telemetry.drain), not woken per tick
+            if frame is None:
+                if recording is not None and event is not None:
+                    recording.event(event)
+                continue
+            # one dumps per frame, not one for the batch: the C encoder holds the GIL for the
+            # whole call, so this lets the loop thread in between frames (about 20 us each)
+            data = dumps(frame)
+            if recording is not None:
+                recording.tick(frame, data)
+            batch.append(data)
             if len(batch) == self.BATCH:
                 self._send(batch)
                 batch = []
         if batch:
             self._send(batch)
 
-    def _send(self, batch: list[dict[str, Any]]) -> None:
-        # one json.dumps per frame, not one for the batch: the C encoder holds the GIL for
-        # the whole call, so this lets the loop thread in between frames (about 20 us each)
-        data = b'{"type":"frames","frames":[' + b",".join(map(dumps, batch)) + b"]}"
+    def _send(self, batch: list[bytes]) -> None:
+        data = b'{"type":"frames","frames":[' + b",".join(batch) + b"]}"
         if not self._sender.send_bytes(data):
             self.dropped += len(batch)
 
@@ -156,12 +171,11 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
-    frames = _FrameSink(sender)
-    service.attach(frames)
     feed = None
     if config.service.record:
         feed = RecordingFeed(Path(config.service.record_dir), config.public())
-        service.attach(feed)
+    frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
+    service.attach(frames)
     stopping = threading.Event()
 
     def _on_signal(signum: int, _frame: object) -> None:
