@@ -41,7 +41,13 @@ class ServiceSection(_Section):
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     token: str = Field("", description="bearer token for write endpoints; empty = open")
     cors_origins: tuple[str, ...] = ()
-    realtime_priority: int = Field(0, ge=0, le=99, description="SCHED_FIFO priority; 0 = off")
+    realtime_priority: int = Field(
+        50,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the control thread, when the OS allows it "
+        "(root, CAP_SYS_NICE or an rtprio limit); otherwise normal scheduling; 0 = off",
+    )
     switch_interval: float = Field(2e-4, gt=0, le=0.01, description="GIL switch interval, s")
     phase_lock: bool = Field(True, description="lock the tick's phase to the telemetry")
 

@@ -278,7 +278,13 @@ class ControlService:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
                 log.info("control thread runs SCHED_FIFO at priority %d", prio)
             except (PermissionError, AttributeError, OSError) as exc:
-                log.warning("could not set SCHED_FIFO priority %d (%s); running normal", prio, exc)
+                log.warning(
+                    "could not set SCHED_FIFO priority %d for the control thread (%s): it runs "
+                    "with normal scheduling (grant CAP_SYS_NICE or an rtprio limit, see "
+                    "docs/deploy.md; service.realtime_priority = 0 turns the attempt off)",
+                    prio,
+                    exc,
+                )
         try:
             asyncio.run(self._run())
         except BaseException as exc:  # the thread must never die silently

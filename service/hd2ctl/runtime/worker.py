@@ -164,7 +164,7 @@ def _realtime_below(prio: int) -> None:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
     except (PermissionError, AttributeError, OSError) as exc:
-        log.warning("could not set SCHED_FIFO %d for the control process (%s)", prio - 1, exc)
+        log.info("could not set SCHED_FIFO %d for the control process (%s)", prio - 1, exc)
 
 
 def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
