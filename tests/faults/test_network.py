@@ -322,7 +322,15 @@ def test_a_blackout_stops_the_robot_within_its_watchdog_time_and_faults_the_serv
     # sample boundary after it (its own clock), and after the cut (the polls' bracket)
     status = trip.pop("status")
     case.check_robot_stopped_within_watchdog(status, WATCHDOG)
-    case.check("robot_tripped_after_the_cut", (trip["after_s"] or -1.0) >= 0.0, trip)
+    # after the cut on the robot's clock (t_cut is the emulator's too); the polls' bracket is
+    # in the detail only: a stalled test process spaces them out (185 ms in one CI run, so
+    # that no poll fell between the cut and the trip)
+    tripped_at = (status or {}).get("firmware", {}).get("tripped_at_t_s")
+    case.check(
+        "robot_tripped_after_the_cut",
+        tripped_at is not None and tripped_at >= extra["t_cut"],
+        {"tripped_at_t_s": tripped_at, "t_cut": extra["t_cut"], **trip},
+    )
     case.check(
         "robot_not_driven_after_the_blackout",
         not extra["robot_moved_after_blackout"],
