@@ -210,6 +210,28 @@ def test_bad_values_get_422_naming_the_field_and_change_nothing(
         assert (c.get("/api/gains").json(), c.get("/api/reference").json()) == before
 
 
+def test_a_get_after_a_put_reads_what_was_put_even_across_snapshots(
+    rig: tuple[Emulator, Service],
+) -> None:
+    """Read your writes: the API process's cache takes the reply at once and must not be
+    set back by a 10 Hz snapshot the control process built before it applied the change."""
+    _, svc = rig
+    reset_to_idle(svc)
+    stale = []
+    with svc.client() as c:
+        for i in range(20):
+            v = 0.1 if i % 2 else 0.2
+            r = c.put("/api/reference", json={"mode": "constant", "v": v, "omega": 0.0})
+            assert r.status_code == 200, r.text
+            t_end = time.monotonic() + 0.15  # at least one snapshot lands meanwhile
+            while time.monotonic() < t_end:
+                got = c.get("/api/reference").json()["v"]
+                if got != v:
+                    stale.append((i, v, got))
+    reset_to_idle(svc)
+    assert not stale, stale[:5]
+
+
 def test_the_gains_read_back_are_accepted_as_they_are(rig: tuple[Emulator, Service]) -> None:
     _, svc = rig
     with svc.client() as c:

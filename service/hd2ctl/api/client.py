@@ -33,6 +33,25 @@ class ControlProcessError(RuntimeError):
     """The control process did not start or died."""
 
 
+_WRITTEN = ("status", "gains", "reference")  # the snapshot parts that requests change
+
+
+def merge_snapshot(
+    cache: dict[str, Any], snapshot: dict[str, Any], applied_seen: int
+) -> dict[str, Any]:
+    """The API process's new cache when a snapshot arrives (read your writes).
+
+    A snapshot says how many requests the control process had applied when it began to read
+    its parts (``applied``); a reply says the count after its own change. A snapshot older
+    than a reply already taken into ``cache`` (``applied < applied_seen``) was built before
+    that change: its status, gains and reference would set the cache back, so those parts
+    stay as cached; its other figures (link, loop, events) are taken.
+    """
+    if int(snapshot.get("applied", 0)) < applied_seen:
+        return {**snapshot, **{k: cache[k] for k in _WRITTEN if k in cache}}
+    return snapshot
+
+
 class ControlClient:
     def __init__(self, config: ServiceConfig, robot: tuple[str, int]) -> None:
         self.config = config
@@ -62,6 +81,7 @@ class ControlClient:
         self._lock = threading.Lock()
         self._ready = threading.Event()
         self._snapshot: dict[str, Any] = {}
+        self._applied = 0  # the control process's count of applied requests, as replies said
         self._events: list[Event] = []
         self._reader = threading.Thread(target=self._read, name="hd2ctl-ipc", daemon=True)
         self._reader.start()
@@ -94,7 +114,8 @@ class ControlClient:
                 for frame in msg["frames"]:
                     self.hub.publish(frame)
             elif kind == "snapshot":
-                self._snapshot = msg
+                with self._lock:
+                    self._snapshot = merge_snapshot(self._snapshot, msg, self._applied)
                 self._events = [
                     Event(e.pop("t"), e.pop("kind"), e) for e in (dict(x) for x in msg["events"])
                 ]
@@ -107,7 +128,9 @@ class ControlClient:
                 if not fut.done():
                     if msg["ok"]:
                         # read your writes: the cached figures show the applied change at once
-                        self._snapshot = {**self._snapshot, part: msg["result"]}
+                        with self._lock:
+                            self._applied = max(self._applied, int(msg.get("applied", 0)))
+                            self._snapshot = {**self._snapshot, part: msg["result"]}
                         fut.set_result(msg["result"])
                     elif msg.get("kind") == "refused":
                         fut.set_exception(TransitionRefusedError(msg["error"]))

@@ -209,6 +209,9 @@ class ControlService:
         self._link_stats: tuple[LinkCapture | None, dict[str, Any]] = (None, {})
         self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
         self._reference_snapshot: dict[str, Any] = self._reference_dict()
+        # requests applied so far (the loop thread counts; replies and snapshots carry it, so
+        # the API process can tell a snapshot built before a change it has seen applied)
+        self.applied = 0
         self.local_address: tuple[str, int] | None = None
         self.events: list[Event] = []
 
@@ -495,6 +498,7 @@ class ControlService:
                 if not fut.done():
                     fut.set_exception(exc)
             else:
+                self.applied += 1  # before the reply goes out (set_result runs its callbacks)
                 if not fut.done():
                     fut.set_result(result)
 

@@ -114,11 +114,21 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
-def _reply(sender: DatagramSender, request_id: int, fut: Future[Any]) -> None:
+def _reply(
+    service: ControlService, sender: DatagramSender, request_id: int, fut: Future[Any]
+) -> None:
     """Send the loop's answer to one request (called in the loop thread: never blocks)."""
     exc = fut.exception()
     if exc is None:
-        sender.send({"type": "reply", "id": request_id, "ok": True, "result": fut.result()})
+        sender.send(
+            {
+                "type": "reply",
+                "id": request_id,
+                "ok": True,
+                "result": fut.result(),
+                "applied": service.applied,
+            }
+        )
         return
     kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
     if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
@@ -134,6 +144,7 @@ def _snapshots(
     stop: threading.Event,
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
+        applied = service.applied  # first: every part read below is at least this new
         events = service.events
         new = [{"t": e.t, "kind": e.kind, **e.detail} for e in events[-100:]]
         status = dict(service.status())
@@ -143,6 +154,7 @@ def _snapshots(
         sender.send(
             {
                 "type": "snapshot",
+                "applied": applied,
                 "status": status,
                 "link": service.link_stats(),
                 "loop": service.loop_stats().as_dict(),
@@ -232,7 +244,9 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
                     }
                 )
                 continue
-            service.submit(request).add_done_callback(functools.partial(_reply, sender, request_id))
+            service.submit(request).add_done_callback(
+                functools.partial(_reply, service, sender, request_id)
+            )
     finally:
         stopping.set()
         service.stop()  # zero volts, then close the link
