@@ -55,6 +55,7 @@ from types import MappingProxyType
 from typing import Any, Final
 
 import numpy as np
+import numpy.typing as npt
 
 from hd2ctl.link.loss_test import LossCusum, LossTestConfig
 
@@ -210,11 +211,15 @@ class LinkSnapshot:
         return d
 
 
-def _percentiles(values: Sequence[tuple[float, float]]) -> tuple[float, ...] | None:
-    if not values:
+def _values(window: Sequence[tuple[float, float]]) -> npt.NDArray[np.float64]:
+    """The values of a window of (time, value) samples, as an array."""
+    return np.fromiter(map(itemgetter(1), window), dtype=np.float64, count=len(window))
+
+
+def _percentiles(window: Sequence[tuple[float, float]]) -> tuple[float, ...] | None:
+    if not window:
         return None
-    arr = np.fromiter(map(itemgetter(1), values), dtype=np.float64, count=len(values))
-    return tuple(float(p) for p in np.percentile(arr, [0.0, 50.0, 95.0, 99.0, 100.0]))
+    return tuple(float(p) for p in np.percentile(_values(window), [0.0, 50.0, 95.0, 99.0, 100.0]))
 
 
 def _fraction(num: float, den: float) -> float | None:
@@ -490,8 +495,7 @@ class LinkMonitor:
             return None
         t_cached, median = self._rtt_median_cache
         if median is None or now - t_cached >= _ONE_WAY_REFRESH_S or now < t_cached:
-            values = np.fromiter(map(itemgetter(1), self._rtt), np.float64, len(self._rtt))
-            median = float(np.median(values))
+            median = float(np.median(_values(self._rtt)))
             self._rtt_median_cache = (now, median)
         return 0.5 * median
 
@@ -581,9 +585,9 @@ class LinkMonitor:
 
     def capture(self, now: float) -> LinkCapture:
         """What :meth:`snapshot` reports, with the two windows of samples copied but not yet
-        reduced to percentiles. Taking it costs two C-level deque copies, not the ~0.3 ms
-        (more on a loaded machine) of the percentiles, so the control thread can take it
-        and leave :meth:`LinkCapture.snapshot` to another thread."""
+        reduced to percentiles. Taking it costs two C-level deque copies (and the RTT median
+        of the one-way estimate when it is due), not the percentiles, so the control thread
+        can take it and leave :meth:`LinkCapture.snapshot` to another thread."""
         state = self.update(now)
         expected = self._prior_expected
         if self._first_ext is not None:

@@ -66,9 +66,9 @@ class RecordingFeed:
             kind, data = item
             try:
                 if kind == "tick":
-                    data, encoded = data
-                    t = float(data["t"])
-                    running = data["state"] == "RUNNING"
+                    frame, encoded = data
+                    t = float(frame["t"])
+                    running = frame["state"] == "RUNNING"
                     if running and not recording:
                         info = rec.start_run(self._config, t_ns=int(t * 1e9))
                         recording, left_running_at = True, None
@@ -76,7 +76,7 @@ class RecordingFeed:
                     elif recording and not running:
                         left_running_at = t if left_running_at is None else left_running_at
                         if t - left_running_at > TAIL_S:
-                            rec.write_tick(int(t * 1e9), encoded or data)
+                            rec.write_tick(int(t * 1e9), encoded or frame)
                             done = rec.stop_run()
                             recording = False
                             if done is not None:
@@ -85,7 +85,7 @@ class RecordingFeed:
                     elif running:
                         left_running_at = None
                     if recording:
-                        rec.write_tick(int(t * 1e9), encoded or data)
+                        rec.write_tick(int(t * 1e9), encoded or frame)
                 elif kind == "event" and recording:
                     rec.write_event(int(float(data["t"]) * 1e9), data)
             except Exception:  # a recording failure must never stop the service

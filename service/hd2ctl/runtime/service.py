@@ -205,7 +205,6 @@ class ControlService:
         # snapshots, replaced (never mutated) by the loop thread
         self._status: dict[str, Any] = {}
         self._link_capture: LinkCapture | None = None
-        self._link_scalars: Mapping[str, Any] = {}  # the capture's, for the frames
         self._link_stats: tuple[LinkCapture | None, dict[str, Any]] = (None, {})
         self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
         self._reference_snapshot: dict[str, Any] = self._reference_dict()
@@ -322,9 +321,7 @@ class ControlService:
                 self._tick()
                 now = time.monotonic()
                 if now >= next_snapshot:  # ~10 Hz: link and status snapshots
-                    capture = self.link.monitor.capture(now)  # cheap: no percentiles here
-                    self._link_scalars = capture.scalars
-                    self._link_capture = capture
+                    self._link_capture = self.link.monitor.capture(now)  # no percentiles
                     self._publish_status()
                     next_snapshot = now + 0.1
         finally:
@@ -619,6 +616,8 @@ class ControlService:
         x = out.x_used
         e_track = (ref.x_r - x[0], ref.y_r - x[1], wrap_angle(ref.theta_r - x[2]))
         ctrl = self.engine.controllers[self.engine.active]
+        capture = self._link_capture  # the newest 10 Hz capture's scalars
+        link: Mapping[str, Any] = {} if capture is None else capture.scalars
         return {
             "k": self.loop.ticks,
             "t": round(t, 6),
@@ -638,11 +637,11 @@ class ControlService:
             "delay_ticks": out.delay_ticks,
             "link": {
                 "state": str(self.link.monitor.state),
-                "rtt_s": self._link_scalars.get("rtt_last_s"),
-                "loss_down": self._link_scalars.get("down_loss_window"),
-                "loss_up": self._link_scalars.get("up_loss_window"),
-                "jitter_s": self._link_scalars.get("jitter_s"),
-                "age_s": self._link_scalars.get("age_last_s"),
+                "rtt_s": link.get("rtt_last_s"),
+                "loss_down": link.get("down_loss_window"),
+                "loss_up": link.get("up_loss_window"),
+                "jitter_s": link.get("jitter_s"),
+                "age_s": link.get("age_last_s"),
             },
             "loop": {
                 "lateness_s": round(self.loop.last_lateness, 7),
