@@ -1,15 +1,21 @@
 #!/usr/bin/env bash
-# One-time set-up of a fresh Debian/Ubuntu machine (idempotent; fast when already done):
-# system packages (gcc for the firmware codec test, Chromium for the browser tests), the
-# Python package with its dev extra, and the dashboard's npm packages.
+# One-time set-up of a fresh Debian/Ubuntu machine, as root or as a user with sudo, with the
+# system's python3 (externally managed, PEP 668: nothing is installed into it). Idempotent,
+# and fast when already done. It installs:
+#   - with apt, what is missing of: python3-venv (`python3 -m venv` needs it), gcc and g++
+#     (the firmware codec test), Chromium (the browser tests);
+#   - the project's own virtual environment, .venv/, made with `python3 -m venv`, holding
+#     hd2ctl (editable) with its dev extra at the versions of constraints.txt (the lock).
+# Everything after it runs from .venv: `.venv/bin/hd2ctl serve`, `.venv/bin/python -m pytest`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+PYTHON=${PYTHON:-python3}
 need_apt=()
+[ -x .venv/bin/python ] || "$PYTHON" -c 'import ensurepip' 2>/dev/null || need_apt+=(python3-venv)
 command -v gcc >/dev/null 2>&1 || need_apt+=(gcc)
 command -v g++ >/dev/null 2>&1 || need_apt+=(g++)
-command -v chromium >/dev/null 2>&1 || need_apt+=(chromium chromium-driver)
-command -v npm >/dev/null 2>&1 || need_apt+=(nodejs npm)
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     echo "setup: installing ${need_apt[*]} with apt-get" >&2
@@ -17,9 +23,17 @@ if [ ${#need_apt[@]} -gt 0 ]; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q "${need_apt[@]}"
 fi
 
-python3 -m pip install -q --disable-pip-version-check -e ".[dev]"
-
-if [ -f web/package.json ]; then
-    (cd web && npm install --no-audit --no-fund --loglevel=error)
+if [ ! -x .venv/bin/python ]; then
+    echo "setup: making .venv with $("$PYTHON" --version)" >&2
+    "$PYTHON" -m venv .venv
 fi
-echo "setup: done" >&2
+
+# pip runs only when the lock or the project's requirements changed since the last set-up
+stamp=.venv/.hd2ctl-setup
+want=$(cat constraints.txt pyproject.toml | sha256sum | cut -d' ' -f1)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    echo "setup: installing hd2ctl[dev] into .venv at the versions of constraints.txt" >&2
+    .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[dev]"
+    echo "$want" >"$stamp"
+fi
+echo "setup: done ($(.venv/bin/hd2ctl --version | head -1)); run .venv/bin/hd2ctl serve" >&2

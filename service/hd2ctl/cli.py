@@ -14,6 +14,23 @@ from typing import Any
 
 from hd2ctl import __version__
 
+# the libraries whose versions decide how the service behaves (``hd2ctl --version``)
+_KEY_LIBRARIES = ("numpy", "numba", "fastapi", "uvicorn", "viser")
+
+
+def version_text() -> str:
+    """hd2ctl's version and those of the key libraries installed beside it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def _of(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    libs = ", ".join(f"{name} {_of(name)}" for name in _KEY_LIBRARIES)
+    return f"hd2ctl {__version__} (Python {sys.version.split()[0]}; {libs})"
+
 
 def _add_demo_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("demo", help="a short offline identification + control run")
@@ -44,8 +61,12 @@ def _run_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hd2ctl", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"hd2ctl {__version__}")
+    parser = argparse.ArgumentParser(
+        prog="hd2ctl",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,  # --version on one line
+    )
+    parser.add_argument("--version", action="version", version=version_text())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     from hd2ctl.robot.emulator_cli import add_emulate_parser, run_emulate
 

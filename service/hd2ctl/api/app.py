@@ -14,7 +14,7 @@ import hmac
 import json
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, Protocol
 
@@ -28,12 +28,31 @@ from fastapi.responses import (
     Response,
     StreamingResponse,
 )
+from fastapi.routing import APIRoute
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, TypeAdapter
 from starlette.websockets import WebSocketDisconnect
 
 from hd2ctl import __version__
+from hd2ctl.api.bodies import (
+    MAX_BODY_BYTES,
+    BodyInvalidError,
+    BodySizeLimit,
+    body_schema,
+    read_json,
+)
 from hd2ctl.api.metrics import render_metrics
-from hd2ctl.api.schemas import FieldError, GainsIn, ReferenceIn, RunIn, error_detail
+from hd2ctl.api.schemas import (
+    REFERENCE,
+    ConstantReference,
+    FieldError,
+    GainsIn,
+    PiecewiseLinearReference,
+    RunIn,
+    error_detail,
+    reference_json_schema,
+)
 from hd2ctl.config import ServiceConfig
 from hd2ctl.control.gains import GainError
 from hd2ctl.runtime.loop import LoopStats
@@ -54,7 +73,34 @@ from hd2ctl.runtime.telemetry import TelemetryHub
 log = logging.getLogger(__name__)
 
 REQUEST_TIMEOUT_S = 2.0
-WEB_DIR = Path(__file__).resolve().parents[3] / "web"
+_REFERENCE_MODES = ("constant", "profile", "piecewise_linear")
+_GAINS = TypeAdapter(GainsIn)
+_BEARER = HTTPBearer(auto_error=False, description="service.token (HD2CTL_TOKEN)")
+_RUN = TypeAdapter(RunIn)
+# every method a client may send; a path answers 405 with its own Allow list to the others
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS", "TRACE")
+
+
+class ErrorOut(BaseModel):
+    """An error other than a validation one."""
+
+    detail: str
+
+
+class FieldErrorOut(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ValidationErrorOut(BaseModel):
+    """HTTP 422: ``loc`` names the field (``["body", ...]`` or ``["query", ...]``), ``msg``
+    the bound."""
+
+    detail: list[FieldErrorOut]
+
+
+WEB_DIR = Path(__file__).resolve().parents[1] / "web"  # package data: the dashboard, uPlot
 
 
 class ControlHandle(Protocol):
@@ -134,8 +180,10 @@ def create_app(
         title="hd2ctl",
         version=__version__,
         description="Online RHONN identification and inverse optimal control of a tracked "
-        "robot. Write endpoints need a bearer token when one is configured; e-stop never does.",
+        "robot. Write endpoints need a bearer token when one is configured; e-stop never does. "
+        f"Request bodies are JSON, at most {MAX_BODY_BYTES} bytes (413 beyond).",
     )
+    app.add_middleware(BodySizeLimit)
     if cfg.service.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -144,17 +192,24 @@ def create_app(
             allow_headers=["Authorization", "Content-Type"],
         )
 
-    def require_token(request: Request) -> None:
-        if not token:
-            return
-        header = request.headers.get("authorization", "")
-        scheme, _, given = header.partition(" ")
-        if scheme.lower() != "bearer" or not hmac.compare_digest(given.encode(), token.encode()):
+    def require_token(
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_BEARER)],
+    ) -> None:
+        given = credentials.credentials if credentials is not None else ""
+        if credentials is None or not hmac.compare_digest(given.encode(), token.encode()):
             raise HTTPException(
                 401, "a valid bearer token is required", headers={"WWW-Authenticate": "Bearer"}
             )
 
-    writer = [Depends(require_token)]
+    # the token's dependency (and its place in the OpenAPI document) only when there is one
+    writer = [Depends(require_token)] if token else []
+    auth_responses: dict[int | str, dict[str, Any]] = (
+        {401: {"model": ErrorOut, "description": "no valid bearer token"}} if token else {}
+    )
+
+    @app.exception_handler(BodyInvalidError)
+    async def _body_invalid(_: Request, exc: BodyInvalidError) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail}, status_code=422)
 
     @app.exception_handler(FieldError)
     async def _field_error(_: Request, exc: FieldError) -> JSONResponse:
@@ -163,7 +218,8 @@ def create_app(
     @app.exception_handler(GainError)
     async def _gain_error(_: Request, exc: GainError) -> JSONResponse:
         loc = ("body", *exc.field.split("."))
-        return JSONResponse({"detail": error_detail(loc, str(exc))}, status_code=422)
+        msg = str(exc).removeprefix(f"{exc.field}: ")
+        return JSONResponse({"detail": error_detail(loc, msg)}, status_code=422)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -184,6 +240,46 @@ def create_app(
         except ValueError as exc:  # refused by the loop: the same 422 shape as the schema's
             raise HTTPException(422, error_detail(("body",), str(exc))) from None
 
+    # request bodies are read by read_json (api/bodies.py); their schemas go in here
+    bodies: dict[str, dict[str, Any]] = {
+        "ReferenceIn": reference_json_schema(
+            cfg.reference.v_max, cfg.reference.omega_max, "#/components/schemas/{model}"
+        ),
+        "GainsIn": body_schema(GainsIn),
+        "RunIn": body_schema(RunIn),
+    }
+    limits = {"v_max": cfg.reference.v_max, "omega_max": cfg.reference.omega_max}
+
+    def writes(body: str | None, *, auth: bool = True, refusals: bool = True) -> dict[str, Any]:
+        """The route arguments of a write: its body, the token, the answers it can give."""
+        responses: dict[int | str, dict[str, Any]] = {
+            503: {"model": ErrorOut, "description": "the control loop did not answer in time"},
+            **(auth_responses if auth else {}),
+        }
+        if refusals:
+            responses[409] = {"model": ErrorOut, "description": "refused in the current state"}
+        extra: dict[str, Any] = {}
+        if body is not None:
+            responses[413] = {"model": ErrorOut, "description": "body over the size limit"}
+            responses[415] = {"model": ErrorOut, "description": "body not declared as JSON"}
+            responses[422] = {
+                "model": ValidationErrorOut,
+                "description": "not JSON, or a field out of its bound (loc names it)",
+            }
+            extra = {
+                "requestBody": {
+                    "required": True,
+                    "content": {
+                        "application/json": {"schema": {"$ref": f"#/components/schemas/{body}"}}
+                    },
+                }
+            }
+        return {
+            "dependencies": writer if auth else [],
+            "responses": responses,
+            "openapi_extra": extra,
+        }
+
     # --- state -------------------------------------------------------------------------------
     @app.get("/api/status", tags=["state"])
     async def get_status() -> dict[str, Any]:
@@ -202,16 +298,17 @@ def create_app(
     async def get_reference() -> dict[str, Any]:
         return dict(service.reference_state())
 
-    @app.put("/api/reference", tags=["reference"], dependencies=writer)
-    async def put_reference(body: ReferenceIn) -> dict[str, Any]:
-        """Set the velocity reference; applied at the next tick, rate-limited by a_max."""
-        body.check_limits(cfg.reference.v_max, cfg.reference.omega_max)
+    @app.put("/api/reference", tags=["reference"], **writes("ReferenceIn"))
+    async def put_reference(request: Request) -> dict[str, Any]:
+        """Set the velocity reference; applied at the next tick, rate-limited by a_max.
+        ``mode`` picks the variant; |v| and |omega| within the configured limits."""
+        body = await read_json(request, REFERENCE, context=limits, tags=_REFERENCE_MODES)
         setting = ReferenceSetting(
             mode=body.mode,
-            v=body.v,
-            omega=body.omega,
-            profile=body.profile,
-            points=tuple(tuple(p) for p in body.points),  # type: ignore[misc]
+            v=body.v if isinstance(body, ConstantReference) else 0.0,
+            omega=body.omega if isinstance(body, ConstantReference) else 0.0,
+            profile=getattr(body, "profile", None),
+            points=tuple(body.points) if isinstance(body, PiecewiseLinearReference) else (),
         )
         result: dict[str, Any] = await apply(SetReference(setting))
         return result
@@ -221,35 +318,43 @@ def create_app(
     async def get_gains() -> dict[str, Any]:
         return dict(service.gains())
 
-    @app.put("/api/gains", tags=["gains"], dependencies=writer)
-    async def put_gains(body: GainsIn) -> dict[str, Any]:
-        """Change any subset of the gains, the controller, the EKF parameters or the delay l."""
-        io = body.inverse_optimal
-        request = SetGains(
+    @app.put("/api/gains", tags=["gains"], **writes("GainsIn"))
+    async def put_gains(request: Request) -> dict[str, Any]:
+        """Change any subset of the gains, the controller, the EKF parameters or the delay l:
+        each key left out (or null) keeps its value; each block given is merged onto the gains
+        in force and validated whole."""
+        body = await read_json(request, _GAINS)
+        merged = body.merged(service.gains())
+        request_ = SetGains(
             controller=body.controller,
-            kinematic=None if body.kinematic is None else body.kinematic.to_gains(),
-            inverse_optimal=None if io is None else io.to_gains(),
-            super_twisting=None if body.super_twisting is None else body.super_twisting.to_gains(),
-            ekf=None if body.ekf is None else body.ekf.to_params(),
+            kinematic=merged["kinematic"].to_gains() if "kinematic" in merged else None,
+            inverse_optimal=(
+                merged["inverse_optimal"].to_gains() if "inverse_optimal" in merged else None
+            ),
+            super_twisting=(
+                merged["super_twisting"].to_gains() if "super_twisting" in merged else None
+            ),
+            ekf=merged["ekf"].to_params() if "ekf" in merged else None,
             delay=body.delay,
         )
-        result: dict[str, Any] = await apply(request)
+        result: dict[str, Any] = await apply(request_)
         return result
 
     # --- run control ---------------------------------------------------------------------------
-    @app.post("/api/run", tags=["run"], dependencies=writer)
-    async def post_run(body: RunIn) -> dict[str, Any]:
+    @app.post("/api/run", tags=["run"], **writes("RunIn"))
+    async def post_run(request: Request) -> dict[str, Any]:
         """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier."""
+        body = await read_json(request, _RUN)
         result: dict[str, Any] = await apply(RunAction(body.action))
         return result
 
-    @app.post("/api/estop", tags=["run"])
+    @app.post("/api/estop", tags=["run"], **writes(None, auth=False, refusals=False))
     async def post_estop() -> dict[str, Any]:
         """E-stop: zero volts and the robot's e-stop latch, from any state. No token needed."""
         result: dict[str, Any] = await apply(Estop("e-stop requested over HTTP"))
         return result
 
-    @app.post("/api/estop/reset", tags=["run"], dependencies=writer)
+    @app.post("/api/estop/reset", tags=["run"], **writes(None))
     async def post_estop_reset() -> dict[str, Any]:
         """Leave STOPPED_BY_ESTOP or FAULT for IDLE (the only way out of either)."""
         result: dict[str, Any] = await apply(Reset())
@@ -292,7 +397,12 @@ def create_app(
     async def get_loop() -> dict[str, Any]:
         return _clean(service.loop_stats().as_dict())
 
-    @app.get("/metrics", tags=["loop"], response_class=Response)
+    @app.get(
+        "/metrics",
+        tags=["loop"],
+        response_class=Response,
+        responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
+    )
     async def metrics() -> Response:
         """Prometheus text exposition format."""
         body, content_type = render_metrics(service)
@@ -303,7 +413,21 @@ def create_app(
     async def get_recordings() -> list[dict[str, Any]]:
         return recs.list()
 
-    @app.get("/api/recordings/{recording_id}", tags=["recordings"], response_model=None)
+    @app.get(
+        "/api/recordings/{recording_id}",
+        tags=["recordings"],
+        response_model=None,
+        responses={
+            200: {
+                "description": "the MCAP file, or its ticks as CSV",
+                "content": {
+                    "application/octet-stream": {"schema": {"type": "string"}},
+                    "text/csv": {"schema": {"type": "string"}},
+                },
+            },
+            404: {"model": ErrorOut, "description": "no such recording"},
+        },
+    )
     async def get_recording(
         recording_id: str, format: Annotated[str, Query(pattern="^(mcap|csv)$")] = "mcap"
     ) -> Response:
@@ -347,7 +471,10 @@ def create_app(
             return
         await _stream(ws, service, rate)
 
-    # --- dashboard -----------------------------------------------------------------------------
+    _answer_other_methods(app)
+    _document_bodies(app, bodies)
+
+    # --- dashboard (last: it takes every path the API does not) ---------------------------------
     if (web_dir / "index.html").is_file():
         app.mount("/", StaticFiles(directory=web_dir, html=True), name="web")
     else:
@@ -355,11 +482,55 @@ def create_app(
         @app.get("/", include_in_schema=False)
         async def index() -> HTMLResponse:
             return HTMLResponse(
-                "<h1>hd2ctl</h1><p>The dashboard is not installed (web/). "
+                "<h1>hd2ctl</h1><p>The dashboard is missing from this installation (hd2ctl/web). "
                 "The API is at <a href='/docs'>/docs</a>.</p>"
             )
 
     return app
+
+
+def _answer_other_methods(app: FastAPI) -> None:
+    """405 with the full Allow list of a path to every method it does not serve (Starlette
+    answers with the methods of one route only, or hands the path to the dashboard mount)."""
+    allowed: dict[str, set[str]] = {}
+    for route in app.routes:
+        if isinstance(route, APIRoute):
+            allowed.setdefault(route.path, set()).update(route.methods or ())
+    for path, methods in allowed.items():
+        others = [m for m in _METHODS if m not in methods]
+        app.router.add_route(
+            path,
+            _method_not_allowed(", ".join(sorted(methods))),
+            methods=others,
+            include_in_schema=False,
+        )
+
+
+def _method_not_allowed(allow: str) -> Callable[[Request], Awaitable[Response]]:
+    async def endpoint(_: Request) -> Response:
+        return JSONResponse(
+            {"detail": "Method Not Allowed"}, status_code=405, headers={"Allow": allow}
+        )
+
+    return endpoint
+
+
+def _document_bodies(app: FastAPI, bodies: dict[str, dict[str, Any]]) -> None:
+    """Put the request bodies' schemas (read by read_json, so unseen by FastAPI) into the
+    OpenAPI document's components."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = generate()
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, body in bodies.items():
+                body = dict(body)
+                components.update(body.pop("$defs", {}))
+                components[name] = body
+        return app.openapi_schema  # type: ignore[return-value]
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _file_prefix(path: Path, size: int, chunk: int = 1 << 16) -> Iterator[bytes]:

@@ -12,6 +12,7 @@ from prometheus_client.core import (
     GaugeMetricFamily,
     HistogramMetricFamily,
     Metric,
+    SummaryMetricFamily,
 )
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from prometheus_client.registry import Collector
@@ -52,21 +53,32 @@ class _ServiceCollector(Collector):
             "hd2ctl_tick_lateness_seconds",
             "tick start minus its deadline",
             buckets=buckets,
-            sum_value=None,
+            sum_value=loop.lateness_sum,
         )
-        lat = GaugeMetricFamily(
-            "hd2ctl_tick_lateness_window_seconds", "lateness over the window", labels=["quantile"]
+        # quantiles since the start, read from the loop's log histograms (to within 6 %)
+        count = loop.histogram[-1][1] if loop.histogram else 0
+        lat = SummaryMetricFamily(
+            "hd2ctl_tick_lateness_window_seconds",
+            "tick lateness: median, p99 and max (quantile 1) since the start",
+            count_value=count,
+            sum_value=loop.lateness_sum,
         )
-        lat.add_metric(["0.5"], loop.lateness_median)
-        lat.add_metric(["0.99"], loop.lateness_p99)
-        lat.add_metric(["1"], loop.lateness_max)
+        for quantile, value in (
+            ("0.5", loop.lateness_median),
+            ("0.99", loop.lateness_p99),
+            ("1", loop.lateness_max),
+        ):
+            lat.add_sample(lat.name, {"quantile": quantile}, value)
         yield lat
-        stages = GaugeMetricFamily(
-            "hd2ctl_stage_seconds", "per-stage duration", labels=["stage", "quantile"]
+        stages = SummaryMetricFamily(
+            "hd2ctl_stage_seconds", "per-stage duration since the start", labels=["stage"]
         )
         for name, q in loop.stages.items():
-            stages.add_metric([name, "0.5"], q["median"])
-            stages.add_metric([name, "0.99"], q["p99"])
+            stages.add_sample(stages.name, {"stage": name, "quantile": "0.5"}, q["median"])
+            stages.add_sample(stages.name, {"stage": name, "quantile": "0.99"}, q["p99"])
+            stages.add_metric(
+                [name], count_value=int(q.get("count", 0)), sum_value=q.get("sum", 0.0)
+            )
         yield stages
 
         for key, help_ in (

@@ -2,25 +2,38 @@
 
 Every float rejects NaN and infinity; every field has a bound, and a value out of it is an
 HTTP 422 whose ``detail`` names the field (``loc``) and the bound (``msg``), in FastAPI's
-standard error shape. Validation that needs the service's configured limits (speeds) or the
-gains' own rules (positive definiteness) raises :class:`FieldError`, turned into the same
-422 shape.
+standard error shape. The OpenAPI schema says as much as JSON Schema can: the reference is a
+union discriminated by ``mode`` and carries the configured speed limits
+(:func:`reference_json_schema`). What JSON Schema cannot say (a matrix positive definite, the
+points' times in order, ``p0 <= p_max`` after merging) is checked here too and raises
+:class:`FieldError`, turned into the same 422 shape.
 """
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping
 from itertools import pairwise
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
-from hd2ctl.control.reference import PROFILES
 from hd2ctl.identification.ekf import EkfParams
 
 
 class FieldError(ValueError):
-    """A value out of a bound that the schema alone cannot express; ``loc`` names it."""
+    """A value out of a bound that the schema alone cannot express; ``loc`` names it
+    (relative to where it is raised: a validator's model, or the body)."""
 
     def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
         super().__init__(message)
@@ -29,67 +42,150 @@ class FieldError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    # strict: a boolean or a string is not a number (an integer is); a JSON array is a tuple
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, strict=True)
 
 
+# the absolute bounds; the configured reference.v_max and omega_max narrow the first two
 Speed = Annotated[float, Field(ge=-3.0, le=3.0, description="m/s")]
 TurnRate = Annotated[float, Field(ge=-10.0, le=10.0, description="rad/s")]
-Gain = Annotated[float, Field(gt=0.0, le=1e9)]
-Matrix2 = Annotated[
-    float
-    | list[
-        Annotated[list[Annotated[float, Field(ge=-1e9, le=1e9)]], Field(min_length=2, max_length=2)]
-    ],
-    Field(description="a positive number (times the identity) or a 2x2 SPD matrix"),
-]
+Time = Annotated[float, Field(ge=0.0, le=1e6, description="s")]
+ProfileName = Literal["circle", "figure_eight", "sinusoid", "square_steps"]  # control.PROFILES
 
 
-class ReferenceIn(_Model):
-    """PUT /api/reference. ``mode`` decides which other fields are used."""
+def _limits(info: ValidationInfo) -> tuple[float, float]:
+    ctx = info.context or {}
+    return float(ctx.get("v_max", 3.0)), float(ctx.get("omega_max", 10.0))
 
-    mode: Literal["constant", "profile", "piecewise_linear"]
+
+class ConstantReference(_Model):
+    """A constant (v, omega)."""
+
+    mode: Literal["constant"]
     v: Speed = 0.0
     omega: TurnRate = 0.0
-    profile: str | None = Field(None, description=f"one of {sorted(PROFILES)}")
-    points: list[tuple[float, Speed, TurnRate]] = Field(
-        default_factory=list, max_length=10_000, description="(t s, v m/s, omega rad/s)"
+
+    @model_validator(mode="after")
+    def _within_limits(self, info: ValidationInfo) -> ConstantReference:
+        v_max, omega_max = _limits(info)
+        _check_speed(("v",), self.v, v_max)
+        _check_turn(("omega",), self.omega, omega_max)
+        return self
+
+
+class ProfileReference(_Model):
+    """One of the named profiles (docs/method.md §5.1)."""
+
+    mode: Literal["profile"]
+    profile: ProfileName
+
+
+class PiecewiseLinearReference(_Model):
+    """(t, v, omega) points, times non-decreasing, linear in between, the last one held."""
+
+    mode: Literal["piecewise_linear"]
+    points: list[tuple[Time, Speed, TurnRate]] = Field(
+        min_length=1, max_length=10_000, description="(t s, v m/s, omega rad/s), t non-decreasing"
     )
 
     @model_validator(mode="after")
-    def _mode_fields(self) -> ReferenceIn:
-        if self.mode == "profile" and self.profile not in PROFILES:
-            raise ValueError(f"profile must be one of {sorted(PROFILES)} in mode 'profile'")
-        if self.mode == "piecewise_linear":
-            if not self.points:
-                raise ValueError(
-                    "points must hold at least one (t, v, omega) in mode 'piecewise_linear'"
+    def _ordered_within_limits(self, info: ValidationInfo) -> PiecewiseLinearReference:
+        v_max, omega_max = _limits(info)
+        for i, ((t0, _, _), (t1, _, _)) in enumerate(pairwise(self.points), start=1):
+            if t1 < t0:
+                raise FieldError(
+                    ("points", i, 0), f"times must not decrease: {t1:g} s after {t0:g} s"
                 )
-            times = [p[0] for p in self.points]
-            if any(t < 0 for t in times) or any(b < a for a, b in pairwise(times)):
-                raise ValueError("points: times must be >= 0 and non-decreasing")
+        for i, (_, v, w) in enumerate(self.points):
+            _check_speed(("points", i, 1), v, v_max)
+            _check_turn(("points", i, 2), w, omega_max)
         return self
 
-    def check_limits(self, v_max: float, omega_max: float) -> None:
-        """The configured speed limits (config [reference]); raises FieldError."""
-        if abs(self.v) > v_max:
-            raise FieldError(("body", "v"), f"|v| must be <= v_max = {v_max:g} m/s")
-        if abs(self.omega) > omega_max:
-            raise FieldError(
-                ("body", "omega"), f"|omega| must be <= omega_max = {omega_max:g} rad/s"
-            )
-        for i, (_, v, w) in enumerate(self.points):
-            if abs(v) > v_max:
-                raise FieldError(("body", "points", i, 1), f"|v| must be <= {v_max:g} m/s")
-            if abs(w) > omega_max:
-                raise FieldError(
-                    ("body", "points", i, 2), f"|omega| must be <= {omega_max:g} rad/s"
-                )
+
+def _check_speed(loc: tuple[str | int, ...], v: float, v_max: float) -> None:
+    if abs(v) > v_max:
+        raise FieldError(loc, f"|v| must be <= {v_max:g} m/s (reference.v_max), got {v:g}")
+
+
+def _check_turn(loc: tuple[str | int, ...], w: float, omega_max: float) -> None:
+    if abs(w) > omega_max:
+        raise FieldError(
+            loc, f"|omega| must be <= {omega_max:g} rad/s (reference.omega_max), got {w:g}"
+        )
+
+
+ReferenceIn = Annotated[
+    ConstantReference | ProfileReference | PiecewiseLinearReference, Field(discriminator="mode")
+]
+REFERENCE = TypeAdapter[ConstantReference | ProfileReference | PiecewiseLinearReference](
+    ReferenceIn
+)
+
+
+def reference_json_schema(
+    v_max: float, omega_max: float, ref_template: str = "#/$defs/{model}"
+) -> dict[str, Any]:
+    """The reference union's JSON Schema with the configured speed limits as its bounds, so
+    that every body the schema accepts is accepted (``$defs`` for the variants)."""
+    schema = copy.deepcopy(REFERENCE.json_schema(ref_template=ref_template))
+    defs = schema["$defs"]
+
+    def bound(prop: dict[str, Any], limit: float) -> None:
+        prop["minimum"], prop["maximum"] = -limit, limit
+
+    bound(defs["ConstantReference"]["properties"]["v"], v_max)
+    bound(defs["ConstantReference"]["properties"]["omega"], omega_max)
+    point = defs["PiecewiseLinearReference"]["properties"]["points"]["items"]["prefixItems"]
+    bound(point[1], v_max)
+    bound(point[2], omega_max)
+    return schema
+
+
+# --- gains ---------------------------------------------------------------------------------
+Matrix2 = Annotated[
+    Annotated[float, Field(gt=0.0, le=1e9)]
+    | Annotated[
+        list[
+            Annotated[
+                list[Annotated[float, Field(ge=-1e9, le=1e9)]], Field(min_length=2, max_length=2)
+            ]
+        ],
+        Field(min_length=2, max_length=2),
+    ],
+    Field(
+        description="a positive number s (s times I) or a 2x2 symmetric positive definite matrix"
+    ),
+]
+KinGain = Annotated[float, Field(gt=0, le=1e3)]
+Current = Annotated[float, Field(gt=0, le=200.0, description="A")]
+K1 = Annotated[float, Field(gt=0, le=1e3, description="V/(rad/s)^(1/2)")]
+K2 = Annotated[float, Field(gt=0, le=1e5, description="V/s")]
+P0 = Annotated[float, Field(gt=0, le=1e4, description="initial covariance diagonal, <= p_max")]
+Q = Annotated[float, Field(ge=0, le=1e3)]
+R = Annotated[float, Field(gt=0, le=1e8)]
+Eta = Annotated[float, Field(gt=0, le=10.0)]
+PMax = Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard), >= p0")]
+WMax = Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")]
+
+
+def _integral(value: Any) -> Any:
+    """46.0 is the integer 46, as JSON Schema's "integer" has it (strict mode refuses it)."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+Ticks = Annotated[
+    int, Field(ge=0, le=50, description="RHONN delay l, ticks"), BeforeValidator(_integral)
+]
 
 
 class KinematicIn(_Model):
-    k_x: Annotated[float, Field(gt=0, le=1e3)]
-    k_y: Annotated[float, Field(gt=0, le=1e3)]
-    k_theta: Annotated[float, Field(gt=0, le=1e3)]
+    """Every key (the configuration's [gains.kinematic] table; a merged PUT)."""
+
+    k_x: KinGain
+    k_y: KinGain
+    k_theta: KinGain
 
     def to_gains(self) -> KinematicGains:
         return KinematicGains(**self.model_dump())
@@ -100,7 +196,7 @@ class InverseOptimalIn(_Model):
     R_v: Matrix2
     P_i: Matrix2
     R_i: Matrix2
-    i_max: Annotated[float, Field(gt=0, le=200.0, description="A")] = 30.0
+    i_max: Current = 30.0
 
     def to_gains(self) -> InverseOptimalGains:
         """The gains; GainError (a ValueError naming the matrix) when one is not SPD."""
@@ -108,8 +204,8 @@ class InverseOptimalIn(_Model):
 
 
 class SuperTwistingIn(_Model):
-    k1: Annotated[float, Field(gt=0, le=1e3)]
-    k2: Annotated[float, Field(gt=0, le=1e5)]
+    k1: K1
+    k2: K2
 
     def to_gains(self) -> SuperTwistingGains:
         return SuperTwistingGains(**self.model_dump())
@@ -119,34 +215,98 @@ _EKF = EkfParams()  # the defaults, in one place
 
 
 class EkfIn(_Model):
-    """The EKF block is replaced whole: a field left out takes EkfParams' default."""
+    """The configuration's [gains.ekf] table: a key left out takes EkfParams' default."""
 
-    p0: Annotated[float, Field(gt=0, le=1e4)] = _EKF.p0
-    q: Annotated[float, Field(ge=0, le=1e3)] = _EKF.q
-    r: Annotated[float, Field(gt=0, le=1e8)] = _EKF.r
-    eta: Annotated[float, Field(gt=0, le=10.0)] = _EKF.eta
-    p_max: Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard)")] = _EKF.p_max
-    w_max: Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")] = _EKF.w_max
+    p0: P0 = _EKF.p0
+    q: Q = _EKF.q
+    r: R = _EKF.r
+    eta: Eta = _EKF.eta
+    p_max: PMax = _EKF.p_max
+    w_max: WMax = _EKF.w_max
 
     @model_validator(mode="after")
     def _p0_within_p_max(self) -> EkfIn:
         if self.p0 > self.p_max:
-            raise ValueError(f"p0 ({self.p0:g}) must not exceed p_max ({self.p_max:g})")
+            raise FieldError(("p0",), f"must be <= p_max = {self.p_max:g}, got {self.p0:g}")
         return self
 
     def to_params(self) -> EkfParams:
         return EkfParams(**self.model_dump())
 
 
+# PUT /api/gains: every key of every block may be left out (or null) and keeps its value
+class KinematicPatch(_Model):
+    k_x: KinGain | None = None
+    k_y: KinGain | None = None
+    k_theta: KinGain | None = None
+
+
+class InverseOptimalPatch(_Model):
+    P_v: Matrix2 | None = None
+    R_v: Matrix2 | None = None
+    P_i: Matrix2 | None = None
+    R_i: Matrix2 | None = None
+    i_max: Current | None = None
+
+
+class SuperTwistingPatch(_Model):
+    k1: K1 | None = None
+    k2: K2 | None = None
+
+
+class EkfPatch(_Model):
+    p0: P0 | None = None
+    q: Q | None = None
+    r: R | None = None
+    eta: Eta | None = None
+    p_max: PMax | None = None
+    w_max: WMax | None = None
+
+
+_FULL: dict[str, type[_Model]] = {
+    "kinematic": KinematicIn,
+    "inverse_optimal": InverseOptimalIn,
+    "super_twisting": SuperTwistingIn,
+    "ekf": EkfIn,
+}
+
+
 class GainsIn(_Model):
-    """PUT /api/gains: any subset; what is left out keeps its value."""
+    """PUT /api/gains: any subset; what is left out (or null) keeps its value."""
 
     controller: Literal["inverse_optimal", "super_twisting"] | None = None
-    kinematic: KinematicIn | None = None
-    inverse_optimal: InverseOptimalIn | None = None
-    super_twisting: SuperTwistingIn | None = None
-    ekf: EkfIn | None = None
-    delay: Annotated[int, Field(ge=0, le=50, description="RHONN delay l, ticks")] | None = None
+    kinematic: KinematicPatch | None = None
+    inverse_optimal: InverseOptimalPatch | None = None
+    super_twisting: SuperTwistingPatch | None = None
+    ekf: EkfPatch | None = None
+    delay: Ticks | None = None
+
+    def merged(self, current: Mapping[str, Any]) -> dict[str, Any]:
+        """Each block given, merged onto ``current`` (GET /api/gains) and validated whole:
+        {block: KinematicIn | InverseOptimalIn | SuperTwistingIn | EkfIn}. Raises FieldError
+        naming the field (body.<block>.<key>) when the merged block is out of bounds."""
+        out: dict[str, Any] = {}
+        for block, full in _FULL.items():
+            patch = getattr(self, block)
+            if patch is None:
+                continue
+            values = {**current.get(block, {}), **patch.model_dump(exclude_none=True)}
+            try:
+                out[block] = full(**values)
+            except ValidationError as exc:
+                loc, msg = error_loc_msg(exc.errors()[0])
+                raise FieldError(("body", block, *loc), msg) from None
+        return out
+
+
+def error_loc_msg(error: Mapping[str, Any]) -> tuple[tuple[str | int, ...], str]:
+    """A pydantic error's field and message, a validator's FieldError resolved (its loc
+    appended, its message without pydantic's "Value error, " prefix)."""
+    loc = tuple(error.get("loc", ()))
+    inner = (error.get("ctx") or {}).get("error")
+    if isinstance(inner, FieldError):
+        return (*loc, *inner.loc), inner.message
+    return loc, str(error.get("msg", ""))
 
 
 class RunIn(_Model):

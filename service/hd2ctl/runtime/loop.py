@@ -34,9 +34,9 @@ HISTOGRAM_EDGES = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e
 class LoopStats:
     """A snapshot of the loop's timing (seconds).
 
-    All since the start. lateness: start of the tick minus its deadline; histogram:
-    cumulative counts per edge in HISTOGRAM_EDGES (Prometheus style, le=edge); stages: median
-    and p99 of each stage's duration.
+    All since the start. lateness: start of the tick minus its deadline (lateness_sum: their
+    sum, over ``ticks`` samples); histogram: cumulative counts per edge in HISTOGRAM_EDGES
+    (Prometheus style, le=edge); stages: median, p99, sum and count of each stage's duration.
     """
 
     period_s: float
@@ -47,6 +47,7 @@ class LoopStats:
     lateness_median: float
     lateness_p99: float
     lateness_max: float
+    lateness_sum: float
     histogram: tuple[tuple[float, int], ...]
     stages: dict[str, dict[str, float]]
     tick_duration_p99: float
@@ -64,6 +65,7 @@ class LoopStats:
             lateness_median=float(lat.get("median", 0.0)),
             lateness_p99=float(lat.get("p99", 0.0)),
             lateness_max=float(lat.get("max", 0.0)),
+            lateness_sum=float(lat.get("sum", 0.0)),
             histogram=tuple(
                 (math.inf if b["le"] is None else float(b["le"]), int(b["count"]))
                 for b in d.get("lateness_histogram", [])
@@ -83,6 +85,7 @@ class LoopStats:
                 "median": self.lateness_median,
                 "p99": self.lateness_p99,
                 "max": self.lateness_max,
+                "sum": self.lateness_sum,
             },
             "lateness_histogram": [
                 {"le": None if math.isinf(le) else le, "count": c} for le, c in self.histogram
@@ -232,9 +235,15 @@ class FixedPeriodLoop:
             lateness_median=lat.quantile(0.5),
             lateness_p99=lat.quantile(0.99),
             lateness_max=lat.max,
+            lateness_sum=lat.total,
             histogram=tuple(zip(edges, lat.cumulative(edges), strict=True)),
             stages={
-                name: {"median": h.quantile(0.5), "p99": h.quantile(0.99)}
+                name: {
+                    "median": h.quantile(0.5),
+                    "p99": h.quantile(0.99),
+                    "sum": h.total,
+                    "count": h.count,
+                }
                 for name, h in self._stages.items()
             },
             tick_duration_p99=self._durations.quantile(0.99),

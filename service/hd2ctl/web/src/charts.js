@@ -4,7 +4,7 @@
 // gets at most one setData per animation frame, inside u.batch() so uPlot draws right there
 // (not in a later microtask) and the frame's cost is measurable around redraw().
 
-import uPlot from "/node_modules/uplot/dist/uPlot.esm.js";
+import uPlot from "/vendor/uplot/uPlot.esm.js";
 import { REAL, IDENT, REF, SECOND, THIRD, FOURTH, GREY } from "./palette.js";
 import { LINK_STATES } from "./frames.js";
 

@@ -308,12 +308,11 @@ refForm.addEventListener("submit", async (e) => {
 });
 
 async function loadProfiles() {
-  // the schema lists the profiles: ReferenceIn.profile's description "one of ['a', 'b']"
+  // the schema lists the profiles: the enum of the profile variant's "profile"
   let names = [];
   try {
     const spec = await get("/openapi.json");
-    const desc = spec.components.schemas.ReferenceIn.properties.profile.description || "";
-    names = [...desc.matchAll(/'([^']+)'/g)].map((m) => m[1]);
+    names = spec.components.schemas.ProfileReference.properties.profile.enum || [];
   } catch {
     // leave the list empty; the API's 422 then says what it accepts
   }
