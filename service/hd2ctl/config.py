@@ -39,7 +39,14 @@ class ServiceSection(_Section):
     record: bool = True
     viewer_port: int = Field(8080, ge=0, le=65535, description="viser 3D viewer; 0 = off")
     log_level: Literal["debug", "info", "warning", "error"] = "info"
-    token: str = Field("", description="bearer token for write endpoints; empty = open")
+    token: str = Field(
+        "",
+        description="bearer token for write endpoints; empty = none on loopback, a generated "
+        "one (printed at start) on any other address unless unauthenticated_writes",
+    )
+    unauthenticated_writes: bool = Field(
+        False, description="serve write endpoints without a token on a non-loopback address"
+    )
     cors_origins: tuple[str, ...] = ()
     realtime_priority: int = Field(
         50,

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ipaddress
 import json
 import logging
+import secrets
 import signal
 import subprocess
 import sys
@@ -149,6 +151,38 @@ def run_serve(args: argparse.Namespace) -> int:
         return _serve(config, robot, stack, t_start)
 
 
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
+
+
+def _with_network_token(config: ServiceConfig) -> ServiceConfig:
+    """Off loopback, write endpoints need a token: the configured one, or a random one made
+    now and printed once (as Jupyter does), unless service.unauthenticated_writes says not."""
+    svc = config.service
+    if svc.token or _is_loopback(svc.host):
+        return config
+    if svc.unauthenticated_writes:
+        log.warning(
+            "service.unauthenticated_writes is set: anyone who reaches %s can drive the robot",
+            svc.host,
+        )
+        return config
+    token = secrets.token_urlsafe(24)
+    print(
+        f"hd2ctl serve: HTTP is bound to {svc.host} with no token configured, so write "
+        f"endpoints need this one (generated; set service.token or HD2CTL_TOKEN to choose "
+        f"one): {token}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return config.model_copy(update={"service": svc.model_copy(update={"token": token})})
+
+
 def _make_server_class() -> Any:
     import uvicorn
 
@@ -185,9 +219,10 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         viewer = start_viewer(service.hub, config.service.viewer_port, host=config.service.host)
         stack.callback(viewer.stop)
         viewer_url = viewer.url(config.service.host)
-    app = create_app(service, recordings=recordings, viewer_url=viewer_url)
     host, port = config.service.host, config.service.port
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    config = _with_network_token(config)
+    app = create_app(service, recordings=recordings, viewer_url=viewer_url, config=config)
+    if not _is_loopback(host):
         log.warning(
             "HTTP bound to %s: reachable from the network%s",
             host,

@@ -58,7 +58,7 @@ def _did(r: dict[str, Any]) -> str:
 
 
 def _did_text(r: dict[str, Any]) -> str:
-    if r["case"] == "schemathesis":  # its summary line: "N generated, N passed"
+    if r["case"].startswith("schemathesis"):  # its summary line: "N generated, N passed"
         lines = [ln for ln in r.get("summary", []) if re.match(r"^\d+ generated", ln)]
         return f"{'; '.join(lines) or '?'}; exit code {r.get('exit_code')}"
     if "did" in r:

@@ -1,15 +1,20 @@
-"""schemathesis against the service's own OpenAPI schema: every operation with generated
-requests (examples, coverage, fuzzing and stateful phases), authenticated so that writes
-reach the control loop, checking that nothing answers 5xx and that every response matches
-the schema it declares.
+"""schemathesis against the service's own OpenAPI schema with all of its checks (no 5xx,
+every status code, content type, header and body as documented, schema-valid bodies accepted
+and schema-violating ones refused, 405 with the right Allow list for undocumented methods,
+authentication enforced where declared, ...): every operation with generated requests
+(examples, coverage, fuzzing and stateful phases), once authenticated so that writes reach
+the control loop, once without the token.
 
-The service is the real process with its embedded emulator, as deployed. The run is seeded
-and bounded (``--max-examples``, ``--max-time``) to stay under a minute.
+The three body rules JSON Schema cannot state (docs/api.md) are taught to schemathesis's
+positive cases by tests/faults/schemathesis_hooks.py; nothing else is relaxed. The service is
+the real process with its embedded emulator, as deployed. Each run is seeded and bounded
+(``--max-examples``, ``--max-time``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -23,7 +28,8 @@ from faultrig import Case, Svc, service
 pytestmark = pytest.mark.integration
 
 TOKEN = "schema-" + "5" * 24
-CHECKS = "not_a_server_error,response_schema_conformance"
+CHECKS = "all"
+HOOKS_DIR = Path(__file__).resolve().parent  # schemathesis_hooks.py
 
 
 @pytest.fixture(scope="module")
@@ -34,23 +40,32 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Svc]:
 
 
 def _schemathesis() -> list[str]:
-    exe = shutil.which("schemathesis") or shutil.which("st")
+    beside = Path(sys.executable).parent / "schemathesis"  # the environment's own (.venv/bin)
+    exe = str(beside) if beside.is_file() else shutil.which("schemathesis")
     if exe is None:
         pytest.fail("schemathesis is not installed: pip install -e '.[dev]'")
     return [exe]
 
 
-def test_the_api_has_no_server_errors_and_keeps_to_its_schema(svc: Svc, tmp_path: Path) -> None:
-    case = Case("schemathesis", "api", f"schemathesis run, checks {CHECKS}, authenticated")
+@pytest.mark.parametrize("authenticated", [True, False], ids=["authenticated", "no_token"])
+def test_the_api_keeps_to_its_openapi_document_under_every_schemathesis_check(
+    svc: Svc, tmp_path: Path, authenticated: bool
+) -> None:
+    who = "authenticated" if authenticated else "without the token"
+    case = Case(
+        "schemathesis" if authenticated else "schemathesis_no_token",
+        "api",
+        f"schemathesis run, checks {CHECKS}, {who}",
+    )
     report = tmp_path / "report.json"
+    auth = ["--header", f"Authorization: Bearer {TOKEN}"] if authenticated else []
     cmd = [
         *_schemathesis(),
         "run",
         f"{svc.url}/openapi.json",
         "--checks",
         CHECKS,
-        "--header",
-        f"Authorization: Bearer {TOKEN}",
+        *auth,
         "--max-examples",
         "25",
         "--max-time",
@@ -64,8 +79,13 @@ def test_the_api_has_no_server_errors_and_keeps_to_its_schema(svc: Svc, tmp_path
         "--report-json-path",
         str(report),
     ]
+    env = {
+        **os.environ,
+        "SCHEMATHESIS_HOOKS": "schemathesis_hooks",
+        "PYTHONPATH": f"{HOOKS_DIR}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+    }
     proc = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=120, check=False, cwd=tmp_path
+        cmd, capture_output=True, text=True, timeout=120, check=False, cwd=tmp_path, env=env
     )  # its cache goes to tmp_path, not the working tree
     out = proc.stdout + proc.stderr
     summary = [

@@ -172,8 +172,11 @@ def create_app(
     recordings: Recordings | None = None,
     viewer_url: str | None = None,
     web_dir: Path = WEB_DIR,
+    config: ServiceConfig | None = None,
 ) -> FastAPI:
-    cfg = service.config
+    """The app on ``service``; ``config`` (default the service's) decides the token and the
+    reference limits of the API."""
+    cfg = config if config is not None else service.config
     token = cfg.service.token
     recs: Recordings = recordings if recordings is not None else _NoRecordings()
     app = FastAPI(
