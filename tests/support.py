@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -32,6 +33,48 @@ def _env() -> dict[str, str]:
     env["PYTHONPATH"] = str(ROOT / "service") + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+def _installed_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+DEPLOY_DOC = ROOT / "docs" / "deploy.md"
+
+
+def deploy_install_commands() -> str:
+    """The shell block of docs/deploy.md's "## Install" section, as written there."""
+    text = DEPLOY_DOC.read_text(encoding="utf-8")
+    section = text.split("## Install", 1)[1].split("\n## ", 1)[0]
+    block = section.split("```sh\n", 1)[1].split("```", 1)[0]
+    return block
+
+
+def install_as_deploy_doc_says(workdir: Path) -> Path:
+    """Run docs/deploy.md's install commands verbatim, in a copy of the source tree (the files
+    git tracks or would, as a fresh clone has them) with PREFIX in ``workdir``; returns the
+    installed console script."""
+    src, prefix = workdir / "src", workdir / "prefix"
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT, capture_output=True, check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for rel in filter(None, listed):
+        path = ROOT / rel
+        if path.is_file():
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, src / rel)
+    env = {**_installed_env(), "PREFIX": str(prefix), "PATH": f"/usr/bin:/bin:{os.environ['PATH']}"}
+    proc = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", deploy_install_commands()],
+        cwd=src, env=env, capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        raise RuntimeError(f"docs/deploy.md's install failed:\n{proc.stdout}\n{proc.stderr}")
+    (workdir / "install.log").write_text(proc.stdout + proc.stderr)
+    return prefix / "venv" / "bin" / "hd2ctl"
 
 
 @dataclass
@@ -94,25 +137,33 @@ class Service:
         raise AssertionError(f"condition not met in {timeout} s; last value {last!r}")
 
 
-def serve_argv(port: int, record_dir: Path, *args: str) -> list[str]:
-    """``hd2ctl serve`` on ``port``, no viewer unless ``args`` ask, recording to record_dir."""
+def serve_argv(port: int, record_dir: Path, *args: str, hd2ctl: Path | None = None) -> list[str]:
+    """``hd2ctl serve`` on ``port``, no viewer unless ``args`` ask, recording to record_dir;
+    the source tree's, or the console script ``hd2ctl`` of an installed wheel."""
+    command = [str(hd2ctl)] if hd2ctl else [sys.executable, "-m", "hd2ctl.cli"]
     return [
-        sys.executable, "-m", "hd2ctl.cli", "serve", "--port", str(port),
+        *command, "serve", "--port", str(port),
         "--viewer-port", "0", "--record-dir", str(record_dir), *args,
     ]  # fmt: skip
 
 
 @contextmanager
-def service(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[Service]:
+def service(
+    tmp_path: Path, *args: str, env: dict[str, str] | None = None, hd2ctl: Path | None = None
+) -> Iterator[Service]:
+    """The service on a free port; ``hd2ctl`` an installed console script, run from
+    ``tmp_path`` with nothing of the source tree on its path."""
     port = free_port()
     log = tmp_path / "service.log"
+    base = _env() if hd2ctl is None else _installed_env()
     with log.open("w") as out:
         proc = subprocess.Popen(
-            serve_argv(port, tmp_path / "recordings", *args),
+            serve_argv(port, tmp_path / "recordings", *args, hd2ctl=hd2ctl),
             stdout=out,
             stderr=subprocess.STDOUT,
             text=True,
-            env={**_env(), **(env or {})},
+            env={**base, **(env or {})},
+            cwd=tmp_path,
         )
     svc = Service(proc, f"http://127.0.0.1:{port}", log)
     try:

@@ -1,6 +1,11 @@
 """Fixtures of the browser tests: the real service as a subprocess on free ports
 (tests/support.py) and Debian's Chromium, headless, driven by Playwright's Python package.
 
+The services are the installed package as a user has it: the console script of the wheel that
+docs/deploy.md's commands build and install into a fresh venv (``installed_hd2ctl``,
+tests/conftest.py), run from a temporary directory, so the whole suite runs against the
+dashboard served from the installed package.
+
 Two services per session: ``dash_service`` (no token, no recording, no viewer) for most
 dashboard tests, and ``secured_service`` (a bearer token, recording on, the 3D viewer on a free
 port) for the token, recording and viewer tests. They run with control periods of 5 and 10 ms
@@ -15,6 +20,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -60,7 +66,9 @@ STALL_TOLERANT = {"HD2CTL_ROBOT_WATCHDOG": "0.5"}
 
 
 @pytest.fixture(scope="session")
-def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Starting]:
+def _secured_starting(
+    tmp_path_factory: pytest.TempPathFactory, installed_hd2ctl: Path
+) -> Iterator[_Starting]:
     starting = _Starting(
         service(
             tmp_path_factory.mktemp("secured"),
@@ -71,6 +79,7 @@ def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Sta
             "--log-level",
             "warning",
             env={"HD2CTL_TOKEN": TOKEN, **STALL_TOLERANT},
+            hd2ctl=installed_hd2ctl,
         )
     )
     yield starting
@@ -79,7 +88,7 @@ def _secured_starting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Sta
 
 @pytest.fixture(scope="session")
 def dash_service(
-    tmp_path_factory: pytest.TempPathFactory, _secured_starting: _Starting
+    tmp_path_factory: pytest.TempPathFactory, _secured_starting: _Starting, installed_hd2ctl: Path
 ) -> Iterator[Service]:
     """No token, no recording, no viewer (the secured service starts meanwhile)."""
     with service(
@@ -90,6 +99,7 @@ def dash_service(
         "--log-level",
         "warning",
         env=STALL_TOLERANT,
+        hd2ctl=installed_hd2ctl,
     ) as svc:
         _wait_link_ok(svc)
         yield svc
