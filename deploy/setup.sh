@@ -5,7 +5,8 @@
 #   - with apt, what is missing of: python3-venv (`python3 -m venv` needs it), gcc and g++
 #     (the firmware codec test), Chromium (the browser tests);
 #   - the project's own virtual environment, .venv/, made with `python3 -m venv`, holding
-#     hd2ctl (editable) with its dev extra at the versions of constraints.txt (the lock).
+#     hd2ctl (editable) with its dev extra at the versions of constraints.txt (the lock),
+#     installed by uv (pip installs uv first, at its locked version).
 # Everything after it runs from .venv: `.venv/bin/hd2ctl serve`, `.venv/bin/python -m pytest`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,7 +34,10 @@ stamp=.venv/.hd2ctl-setup
 want=$(cat constraints.txt pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "setup: installing hd2ctl[dev] into .venv at the versions of constraints.txt" >&2
-    .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[dev]"
+    # uv (itself at the locked version) installs the rest: in parallel, several times faster
+    # than pip, which matters on a fresh machine
+    .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt uv
+    .venv/bin/uv pip install -q --python .venv/bin/python -c constraints.txt -e ".[dev]"
     echo "$want" >"$stamp"
 fi
 echo "setup: done ($(.venv/bin/hd2ctl --version | head -1)); run .venv/bin/hd2ctl serve" >&2
