@@ -180,6 +180,9 @@ def _realtime_below(prio: int) -> None:
 
 
 def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
+    # the API process, read before the slow start: one killed while this process was still
+    # starting (a test's start time-out) would otherwise leave it running, orphaned, for good
+    parent = os.getppid()
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
@@ -205,7 +208,6 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     )
     reporter.start()
     sock.settimeout(0.2)
-    parent = os.getppid()
     try:
         while not stopping.is_set():
             try:
