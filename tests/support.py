@@ -163,7 +163,7 @@ def service(
             stderr=subprocess.STDOUT,
             text=True,
             env={**base, **(env or {})},
-            cwd=tmp_path,
+            cwd=tmp_path if hd2ctl else None,  # an installed one: away from the checkout
         )
     svc = Service(proc, f"http://127.0.0.1:{port}", log)
     try:
