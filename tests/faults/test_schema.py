@@ -69,7 +69,7 @@ def test_the_api_keeps_to_its_openapi_document_under_every_schemathesis_check(
         "--max-examples",
         "25",
         "--max-time",
-        "30",
+        "30" if authenticated else "15",  # without the token the writes all stop at 401
         "--seed",
         "1",
         "--request-timeout",
