@@ -28,7 +28,9 @@ def free_port() -> int:
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
+    # not the caller's HD2CTL_* variables: the service refuses one that names no key (a test
+    # harness's own, such as HD2CTL_FAULTS_RT), and each test passes the ones it means
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HD2CTL_")}
     env["PYTHONPATH"] = str(ROOT / "service") + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env

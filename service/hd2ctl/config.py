@@ -1,23 +1,34 @@
 """Service configuration: a TOML file, overridden by HD2CTL_* environment variables, overridden
 by command-line flags (deploy/hd2ctl.example.toml documents every key).
 
-Environment variables name a key as HD2CTL_<SECTION>_<KEY> in upper case, e.g.
-HD2CTL_SERVICE_PORT=8001 or HD2CTL_ROBOT_ADDRESS=192.168.1.50:47000; the short forms
-HD2CTL_HOST, HD2CTL_PORT, HD2CTL_PERIOD, HD2CTL_ROBOT, HD2CTL_RECORD_DIR, HD2CTL_VIEWER_PORT,
-HD2CTL_TOKEN and HD2CTL_KEY are accepted too. A bad value is an error that names the key.
+Every key can be set from the environment as HD2CTL_<SECTION>_<KEY>, a nested one with its
+tables joined by "_": HD2CTL_SERVICE_PORT=8001, HD2CTL_ROBOT_ADDRESS=192.168.1.50:47000,
+HD2CTL_GAINS_KINEMATIC_K_X=4. Names are upper case, except a key that differs from another
+of its table only by case, which is spelt exactly: HD2CTL_ROBOT_r (sprocket radius) and
+HD2CTL_ROBOT_R (half track width). Lists are JSON (HD2CTL_SERVICE_CORS_ORIGINS='["http://a"]')
+or, for lists of strings, comma-separated; matrices are JSON. One key of a [gains.*] table
+set from the environment changes that key only. The short forms HD2CTL_HOST, HD2CTL_PORT,
+HD2CTL_PERIOD, HD2CTL_ROBOT, HD2CTL_RECORD_DIR, HD2CTL_VIEWER_PORT, HD2CTL_TOKEN and
+HD2CTL_KEY name the same keys as their long forms: two variables that set one key to
+different values are an error, as is an HD2CTL_ variable that names no key (or more than
+one). Every error is a ConfigError that names the variable or the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import json
 import os
 import tomllib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_origin
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic.fields import FieldInfo
 
 from hd2ctl.api.schemas import EkfIn, InverseOptimalIn, KinematicIn, SuperTwistingIn
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
@@ -191,7 +202,7 @@ def parse_address(text: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
-_SHORT_ENV = {
+_SHORT_ENV: dict[str, tuple[str, ...]] = {
     "HD2CTL_HOST": ("service", "host"),
     "HD2CTL_PORT": ("service", "port"),
     "HD2CTL_PERIOD": ("service", "period"),
@@ -201,28 +212,155 @@ _SHORT_ENV = {
     "HD2CTL_ROBOT": ("robot", "address"),
     "HD2CTL_KEY": ("robot", "key"),
 }
+_PREFIX = "HD2CTL_"
 
 
-def _env_overrides(env: Mapping[str, str]) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    sections = {name: model for name, model in ServiceConfig.model_fields.items()}
-    for var, value in env.items():
-        if not var.startswith("HD2CTL_"):
-            continue
-        if var in _SHORT_ENV:
-            section, key = _SHORT_ENV[var]
-        else:
-            rest = var[len("HD2CTL_") :].lower()
-            section, _, key = rest.partition("_")
-            if section not in sections:
-                continue
-            fields = sections[section].annotation.model_fields  # type: ignore[union-attr]
-            match = {k.lower(): k for k in fields}
-            if key not in match:
-                raise ConfigError(f"{var}: unknown key {section}.{key}")
-            key = match[key]
-        out.setdefault(section, {})[key] = value
+def _sub_model(info: FieldInfo) -> type[BaseModel] | None:
+    ann = info.annotation
+    return ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+
+
+def config_keys(
+    model: type[BaseModel] | None = None, prefix: tuple[str, ...] = ()
+) -> list[tuple[str, ...]]:
+    """Every leaf key of the configuration as a path, e.g. ("gains", "kinematic", "k_x")."""
+    out: list[tuple[str, ...]] = []
+    for name, info in (model or ServiceConfig).model_fields.items():
+        sub = _sub_model(info)
+        out.extend(config_keys(sub, (*prefix, name)) if sub else [(*prefix, name)])
     return out
+
+
+def _env_part(name: str, siblings: Mapping[str, FieldInfo]) -> str:
+    """How a key is spelt in an environment variable: upper case, unless another key of the
+    same table differs from it only by case (robot.r and robot.R): then exactly as it is."""
+    folded = [s for s in siblings if s.casefold() == name.casefold()]
+    return name.upper() if len(folded) == 1 else name
+
+
+def env_name(path: tuple[str, ...]) -> str:
+    """The environment variable that sets the key ``path``: HD2CTL_ROBOT_WATCHDOG,
+    HD2CTL_GAINS_KINEMATIC_K_X, HD2CTL_ROBOT_r (sprocket radius), HD2CTL_ROBOT_R."""
+    model: type[BaseModel] | None = ServiceConfig
+    parts = []
+    for name in path:
+        assert model is not None, path
+        fields = model.model_fields
+        parts.append(_env_part(name, fields))
+        model = _sub_model(fields[name])
+    return _PREFIX + "_".join(parts)
+
+
+def _matches(part: str, name: str, siblings: Mapping[str, FieldInfo]) -> bool:
+    """``part`` of a variable names the key ``name``: exactly, or in another case when no
+    other key of the table has that spelling in some case."""
+    if part == name:
+        return True
+    same = [s for s in siblings if s.casefold() == part.casefold()]
+    return same == [name]
+
+
+def _resolve(rest: str, model: type[BaseModel], prefix: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """The key paths whose names, joined by "_", spell ``rest`` (normally one)."""
+    found: list[tuple[str, ...]] = []
+    fields = model.model_fields
+    for name, info in fields.items():
+        head, tail = rest[: len(name)], rest[len(name) :]
+        if not _matches(head, name, fields):
+            continue
+        sub = _sub_model(info)
+        if tail == "" and sub is None:
+            found.append((*prefix, name))
+        elif tail.startswith("_") and sub is not None:
+            found.extend(_resolve(tail[1:], sub, (*prefix, name)))
+    return found
+
+
+def _leaf(path: tuple[str, ...]) -> FieldInfo:
+    model: type[BaseModel] | None = ServiceConfig
+    info: FieldInfo | None = None
+    for name in path:
+        assert model is not None
+        info = model.model_fields[name]
+        model = _sub_model(info)
+    assert info is not None
+    return info
+
+
+def _env_value(var: str, path: tuple[str, ...], text: str) -> Any:
+    """An environment value as the key's type wants it: a list as JSON (``["a", "b"]``) or,
+    for a list of strings, comma-separated (``a,b``); a matrix as JSON; anything else as the
+    text (the model converts numbers and booleans)."""
+    ann = _leaf(path).annotation
+    origin = get_origin(ann)
+    if ann is str:
+        return text
+    if text.lstrip().startswith(("[", "{")):
+        try:
+            return json.loads(text)
+        except ValueError as exc:
+            raise ConfigError(f"{var}: not valid JSON: {exc}") from None
+    if origin in (tuple, list):
+        return [item.strip() for item in text.split(",") if item.strip()]
+    return text
+
+
+@dataclass(frozen=True)
+class EnvSetting:
+    """One key set from the environment: which variable, which key, the value."""
+
+    var: str
+    path: tuple[str, ...]
+    value: Any
+
+
+def env_settings(env: Mapping[str, str]) -> list[EnvSetting]:
+    """The keys the HD2CTL_* variables of ``env`` set; ConfigError naming a variable that
+    names no key, or more than one, or a key another variable sets to another value."""
+    settings: dict[tuple[str, ...], EnvSetting] = {}
+    for var in sorted(env):
+        if not var.startswith(_PREFIX):
+            continue
+        text = env[var]
+        if var in _SHORT_ENV:
+            paths = [_SHORT_ENV[var]]
+        else:
+            paths = _resolve(var[len(_PREFIX) :], ServiceConfig, ())
+        if not paths:
+            names = [env_name(p)[len(_PREFIX) :] for p in config_keys()]
+            names += [n[len(_PREFIX) :] for n in _SHORT_ENV]
+            close = difflib.get_close_matches(var[len(_PREFIX) :], names, n=1, cutoff=0.8)
+            hint = f"; did you mean {_PREFIX}{close[0]}?" if close else ""
+            raise ConfigError(f"{var}: not a configuration key (HD2CTL_<SECTION>_<KEY>){hint}")
+        if len(paths) > 1:
+            raise ConfigError(
+                f"{var}: ambiguous, names " + " and ".join(".".join(p) for p in paths)
+            )
+        path = paths[0]
+        value = _env_value(var, path, text)
+        other = settings.get(path)
+        if other is not None and other.value != value:
+            raise ConfigError(
+                f"{other.var} and {var} both set {'.'.join(path)}, to different values: "
+                "set one of them"
+            )
+        settings[path] = EnvSetting(var, path, value)
+    return list(settings.values())
+
+
+def _set(doc: dict[str, Any], path: tuple[str, ...], value: Any, where: str) -> None:
+    """Set ``path`` in the document; a table the document lacks starts from the defaults
+    (so one environment variable can set one key of a [gains.*] table)."""
+    defaults: Any = ServiceConfig().model_dump(mode="json")
+    node = doc
+    for i, name in enumerate(path[:-1]):
+        defaults = defaults[name]
+        if name not in node:
+            node[name] = {} if i == 0 else dict(defaults)
+        if not isinstance(node[name], dict):
+            raise ConfigError(f"{where}: [{'.'.join(path[: i + 1])}] must be a table")
+        node = node[name]
+    node[path[-1]] = value
 
 
 def load_config(
@@ -231,7 +369,8 @@ def load_config(
     env: Mapping[str, str] | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> ServiceConfig:
-    """TOML file < environment < overrides (the flags); raises ConfigError naming the key."""
+    """TOML file < environment < overrides (the flags); raises ConfigError naming the key
+    (and the variable, for a value from the environment)."""
     doc: dict[str, Any] = {}
     if path is not None:
         try:
@@ -240,19 +379,20 @@ def load_config(
             raise ConfigError(f"{path}: {exc.strerror}") from exc
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
-    layers: list[Mapping[str, Mapping[str, Any]]] = [
-        _env_overrides(os.environ if env is None else env),
-        dict(overrides or {}),
-    ]
-    for layer in layers:
-        for section, values in layer.items():
-            doc.setdefault(section, {})
-            if not isinstance(doc[section], dict):
-                raise ConfigError(f"[{section}] must be a table")
-            doc[section].update({k: v for k, v in values.items() if v is not None})
+    source: dict[tuple[str, ...], str] = {}
+    for s in env_settings(os.environ if env is None else env):
+        _set(doc, s.path, s.value, s.var)
+        source[s.path] = s.var
+    for section, values in (overrides or {}).items():
+        for key, value in values.items():
+            if value is not None:
+                _set(doc, (section, key), value, "a command-line flag")
+                source.pop((section, key), None)
     try:
         return ServiceConfig.model_validate(doc)
     except ValidationError as exc:
         err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
+        loc = tuple(str(p) for p in err["loc"])
+        var = next((v for p, v in source.items() if loc[: len(p)] == p), None)
+        where = ".".join(loc) + (f" (from {var})" if var else "")
         raise ConfigError(f"config {where}: {err['msg']}") from None

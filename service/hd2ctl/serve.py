@@ -12,19 +12,23 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ipaddress
 import json
 import logging
+import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from hd2ctl.config import ConfigError, ServiceConfig, load_config, parse_address
+from hd2ctl.config import ConfigError, ServiceConfig, env_settings, load_config, parse_address
 
 log = logging.getLogger("hd2ctl")
 
@@ -42,6 +46,12 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="do not record runs")
     p.add_argument("--viewer-port", type=int, help="3D viewer port (0 = off)")
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the configuration in force (file < environment < flags; secrets hidden) "
+        "as JSON and exit",
+    )
     p.set_defaults(func=run_serve)
     return p
 
@@ -129,12 +139,25 @@ class EmbeddedEmulator:
 def run_serve(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config, overrides=_overrides(args))
+        from_env = env_settings(os.environ)
     except ConfigError as exc:
         print(f"hd2ctl serve: {exc}", file=sys.stderr)
         return 2
+    if args.print_config:
+        print(json.dumps(config.public(), indent=2))
+        return 0
     logging.basicConfig(
         level=config.service.log_level.upper(),
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+    )
+    for s in from_env:
+        secret = s.path in (("service", "token"), ("robot", "key"))
+        log.info("%s sets %s%s", s.var, ".".join(s.path), "" if secret else f" = {s.value!r}")
+    log.info(
+        "geometry given to the identifier and the controllers: r = %g m (sprocket radius), "
+        "R = %g m (half track width)",
+        config.robot.r,
+        config.robot.R,
     )
     sys.setswitchinterval(config.service.switch_interval)
     t_start = time.monotonic()
@@ -164,6 +187,48 @@ def _make_server_class() -> Any:
     return Server
 
 
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps a server on this machine: a loopback address (all of
+    127.0.0.0/8, ::1) or a name that resolves to loopback addresses only."""
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
+READY_WAIT_WARN_S = 5.0
+
+
+def _announce_ready(server: Any, service: Any, t0: float, done: threading.Event) -> None:
+    """Log "ready" once HTTP listens and a start would be accepted (the control process's
+    ``start_refusal`` is null: link OK with a sample received); say what it waits for when
+    that takes longer than READY_WAIT_WARN_S."""
+    warned = False
+    while not done.wait(0.02):
+        if not server.started:
+            continue
+        refusal = service.status().get("start_refusal", "no status from the control process")
+        if refusal is None:
+            sock = server.servers[0].sockets[0]
+            host, port = sock.getsockname()[:2]
+            url = f"http://{f'[{host}]' if ':' in host else host}:{port}"
+            log.info(
+                "ready in %.1f s: dashboard %s/  API docs %s/docs",
+                time.monotonic() - t0,
+                url,
+                url,
+            )
+            return
+        if not warned and time.monotonic() - t0 > READY_WAIT_WARN_S:
+            log.warning("HTTP is up, but a start would be refused (%s): waiting", refusal)
+            warned = True
+
+
 def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: float) -> int:
     import uvicorn
 
@@ -177,7 +242,7 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
     stack.callback(service.stop)
     recordings = None
     if config.service.record:
-        recordings = RecordingsDir(Path(config.service.record_dir), service.recording_id)
+        recordings = RecordingsDir(Path(config.service.record_dir))
     viewer_url = None
     if config.service.viewer_port:
         from hd2ctl.viewer.scene import start_viewer
@@ -187,25 +252,24 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         viewer_url = viewer.url(config.service.host)
     app = create_app(service, recordings=recordings, viewer_url=viewer_url)
     host, port = config.service.host, config.service.port
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    shared = "HTTP" + (" and the 3D viewer" if viewer_url else "")
+    if is_loopback(host):
+        log.info("%s bound to %s (this machine only; set service.host to share)", shared, host)
+    else:
         log.warning(
-            "HTTP bound to %s: reachable from the network%s",
+            "%s bound to %s: reachable from the network%s",
+            shared,
             host,
             "" if config.service.token else " WITHOUT a token for write endpoints",
         )
-    else:
-        log.info("HTTP bound to %s (this machine only; set service.host to share)", host)
     server = _Server(
         uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
     )
-    log.info(
-        "ready in %.1f s: dashboard http://%s:%d/  API docs http://%s:%d/docs",
-        time.monotonic() - t0,
-        host,
-        port,
-        host,
-        port,
-    )
+    done = threading.Event()
+    stack.callback(done.set)
+    threading.Thread(
+        target=_announce_ready, args=(server, service, t0, done), name="hd2ctl-ready", daemon=True
+    ).start()
 
     def _on_signal(signum: int, _frame: object) -> None:
         log.info("%s received", signal.Signals(signum).name)

@@ -54,6 +54,8 @@ from hd2ctl.runtime.telemetry import TelemetryHub
 log = logging.getLogger(__name__)
 
 REQUEST_TIMEOUT_S = 2.0
+MAX_WINDOW = 64  # most unacknowledged telemetry messages a client may ask for
+FAR_BEHIND = 64  # frames due at once beyond which only the newest is sent
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
 
 
@@ -336,7 +338,8 @@ def create_app(
     # --- live telemetry ------------------------------------------------------------------------
     @app.websocket("/ws/telemetry")
     async def ws_telemetry(ws: WebSocket) -> None:
-        """Frames (docs/api.md): ?rate=HZ (default 50) or ?rate=0 for every tick."""
+        """Frames (docs/api.md): ?rate=HZ (default 50) or ?rate=0 for every tick;
+        ?window=N: at most N messages not acknowledged, the newest frame kept meanwhile."""
         await ws.accept()
         try:
             rate = float(ws.query_params.get("rate", "50"))
@@ -345,7 +348,14 @@ def create_app(
         except ValueError:
             await ws.close(code=1008, reason="rate must be a number of Hz in [0, 10000]")
             return
-        await _stream(ws, service, rate)
+        window_text = ws.query_params.get("window")
+        window = None
+        if window_text is not None:
+            if not (window_text.isdigit() and 1 <= int(window_text) <= MAX_WINDOW):
+                await ws.close(code=1008, reason=f"window must be an integer in [1, {MAX_WINDOW}]")
+                return
+            window = int(window_text)
+        await _stream(ws, service, rate, window)
 
     # --- dashboard -----------------------------------------------------------------------------
     if (web_dir / "index.html").is_file():
@@ -374,7 +384,17 @@ def _file_prefix(path: Path, size: int, chunk: int = 1 << 16) -> Iterator[bytes]
             yield data
 
 
-async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
+async def _stream(ws: WebSocket, service: ControlHandle, rate: float, window: int | None) -> None:
+    """The telemetry stream of one client (docs/api.md, "Telemetry frame").
+
+    Every ``interval`` the frames due since the last message go out as one message, numbered
+    ``seq`` from 1. With a ``window`` the client acknowledges messages
+    (``{"type": "ack", "seq": n}``, cumulative); while ``window`` messages are unacknowledged
+    nothing is sent and only the newest due frame is kept, the others counted in
+    ``dropped``: a client that stops reading gets, when it reads again, the messages already
+    in flight and then the newest frame. Without a window the frames queue in the socket
+    buffers (hundreds of KiB) before the server notices.
+    """
     T = service.T
     every = 1 if rate <= 0 or rate * T >= 1 else max(1, round(1 / (rate * T)))
     interval = max(T, every * T)
@@ -382,23 +402,55 @@ async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
     cursor = hub.count
     await ws.send_text(
         json.dumps(
-            {"type": "hello", "period_s": T, "every": every, "schema": 1, "version": __version__}
+            {
+                "type": "hello",
+                "period_s": T,
+                "every": every,
+                "window": window,
+                "schema": 1,
+                "version": __version__,
+            }
         )
     )
-    sent = dropped = 0
-    try:
+    seq = acked = dropped = 0
+    pending: list[dict[str, Any]] = []
+
+    async def read_acks() -> None:
+        nonlocal acked
         while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            text = message.get("text")
+            try:
+                msg = json.loads(text or "")
+                n = int(msg["seq"]) if msg.get("type") == "ack" else None
+            except (ValueError, TypeError, KeyError, AttributeError):
+                continue  # not an ack: ignored
+            if n is not None and acked < n <= seq:
+                acked = n
+
+    reader = asyncio.create_task(read_acks())
+    reader.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieved: not logged
+    try:
+        while not reader.done():
             await asyncio.sleep(interval)
             frames, new_cursor = hub.frames_since(cursor, every=every)
-            behind = (new_cursor - cursor) // every - len(frames)
-            dropped += max(0, behind)
+            dropped += max(0, (new_cursor - cursor) // every - len(frames))  # out of the ring
             cursor = new_cursor
-            if not frames:
+            pending.extend(frames)
+            full = window is not None and seq - acked >= window
+            if len(pending) > 1 and (full or len(pending) > FAR_BEHIND):
+                dropped += len(pending) - 1  # the newest only
+                pending = pending[-1:]
+            if full or not pending:
                 continue
-            if len(frames) > 64:  # far behind: the newest only, the rest counted as dropped
-                dropped += len(frames) - 1
-                frames = frames[-1:]
-            await ws.send_text(json.dumps({"type": "frames", "frames": frames, "dropped": dropped}))
-            sent += len(frames)
+            seq += 1
+            await ws.send_text(
+                json.dumps({"type": "frames", "seq": seq, "frames": pending, "dropped": dropped})
+            )
+            pending = []
     except (WebSocketDisconnect, RuntimeError, ConnectionError):
         return
+    finally:
+        reader.cancel()

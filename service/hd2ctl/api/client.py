@@ -116,10 +116,9 @@ class ControlClient:
             elif kind == "snapshot":
                 with self._lock:
                     self._snapshot = merge_snapshot(self._snapshot, msg, self._applied)
-                self._events = [
-                    Event(e.pop("t"), e.pop("kind"), e) for e in (dict(x) for x in msg["events"])
-                ]
+                self._merge_events(msg["events"])
             elif kind == "reply":
+                self._merge_events(msg.get("events", []))  # before the future completes
                 with self._lock:
                     pending = self._pending.pop(int(msg["id"]), None)
                 if pending is None:
@@ -128,9 +127,14 @@ class ControlClient:
                 if not fut.done():
                     if msg["ok"]:
                         # read your writes: the cached figures show the applied change at once
+                        result = msg["result"]
                         with self._lock:
                             self._applied = max(self._applied, int(msg.get("applied", 0)))
-                            self._snapshot = {**self._snapshot, part: msg["result"]}
+                            old = self._snapshot.get(part)
+                            if part == "status" and isinstance(old, dict):
+                                # keep what only snapshots carry (recording_id, control_pid, ...)
+                                result = {**old, **result}
+                            self._snapshot = {**self._snapshot, part: result}
                         fut.set_result(msg["result"])
                     elif msg.get("kind") == "refused":
                         fut.set_exception(TransitionRefusedError(msg["error"]))
@@ -146,6 +150,17 @@ class ControlClient:
                     fut.set_exception(ControlProcessError("the control process is gone"))
             self._pending.clear()
 
+    def _merge_events(self, incoming: list[dict[str, Any]]) -> None:
+        """Take events from a snapshot or a reply: one list by ``seq``, the last 500."""
+        if not incoming:
+            return
+        with self._lock:
+            known = {e.seq: e for e in self._events}
+            for e in incoming:
+                seq = int(e["seq"])
+                known[seq] = Event(float(e["t"]), str(e["kind"]), dict(e["detail"]), seq)
+            self._events = [known[k] for k in sorted(known)][-500:]
+
     # --- the ControlService surface ---------------------------------------------------------
     @property
     def running(self) -> bool:
@@ -158,9 +173,17 @@ class ControlClient:
         part = {"reference": "reference", "gains": "gains"}.get(encoded["kind"], "status")
         with self._lock:
             self._pending[rid] = (part, fut)
+            events_after = self._events[-1].seq if self._events else -1
         try:
             self._sock.send(
-                dumps({"type": "request", "id": rid, "request": encode_request(request)})
+                dumps(
+                    {
+                        "type": "request",
+                        "id": rid,
+                        "request": encoded,
+                        "events_after": events_after,
+                    }
+                )
             )
         except OSError as exc:
             with self._lock:

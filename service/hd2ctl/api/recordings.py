@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,21 +10,21 @@ from hd2ctl.runtime.recorder import iter_csv, list_recordings, open_recording
 
 
 class RecordingsDir:
-    """The recordings in ``directory``; ``current`` names the one being written, if any."""
+    """The recordings in ``directory``. Whether one is being written is read from the file
+    (the recorder's lock on it, RecordingInfo.recording), not from a status snapshot that
+    may be a tick behind."""
 
-    def __init__(self, directory: Path, current: Callable[[], str | None] = lambda: None) -> None:
+    def __init__(self, directory: Path) -> None:
         self.directory = directory
-        self._current = current
 
     def list(self) -> list[dict[str, Any]]:
-        current = self._current()
         return [
             {
                 "id": r.id,
                 "size_bytes": r.size_bytes,
                 "started_at": r.started_at,
                 "complete": r.complete,
-                "recording": r.id == current,
+                "recording": r.recording,
                 "tick_count": r.tick_count,
                 "url": f"/api/recordings/{r.id}",
                 "csv_url": f"/api/recordings/{r.id}?format=csv",

@@ -5,11 +5,17 @@ One AF_UNIX datagram socket pair. Every datagram is one JSON object with a ``"ty
 control -> API
     ``frames``    every tick's frame, batched every 5 ms off the loop thread:
                   ``{"type": "frames", "frames": [{...}, ...]}`` (docs/api.md)
-    ``snapshot``  10 Hz: status, link, loop, gains, reference and recent events
-    ``reply``     ``{"type": "reply", "id": n, "ok": true, "result": ...}`` or
-                  ``{"type": "reply", "id": n, "ok": false, "error": "...", "kind": "..."}``
+    ``snapshot``  10 Hz: status, link, loop, gains, reference and the last 100 events
+    ``reply``     ``{"type": "reply", "id": n, "ok": true, "result": ..., "events": [...]}``
+                  or ``{"type": "reply", "id": n, "ok": false, "error": "...", "kind": "...",
+                  "events": [...]}``; ``events`` are those after the request's
+                  ``events_after`` (the request's own among them)
 API -> control
-    ``request``   ``{"type": "request", "id": n, "request": {...}}`` (encode_request)
+    ``request``   ``{"type": "request", "id": n, "request": {...}, "events_after": seq}``
+                  (encode_request; ``seq`` the newest event the API process has)
+
+An event is ``{"t": s, "kind": str, "seq": n, "detail": {...}}``; ``seq`` numbers the events
+from 0.
 
 The control side sends without blocking: when the API process falls behind and the socket's
 buffer is full, the datagram is dropped and counted, and the loop goes on.

@@ -34,6 +34,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import csv
+import fcntl
 import io
 import json
 import logging
@@ -161,6 +162,10 @@ class RecordingInfo:
     ``complete``: the file ends with its footer (the run was stopped normally). ``tick_count``:
     the number of /tick messages, read from the file's statistics when it is complete; None
     when that would need a scan of the file (an unfinished or killed recording).
+    ``recording``: a Recorder, in this process or another, is writing the file now (it holds
+    an exclusive ``flock`` on it from creation until the file is closed) and the footer is
+    not there yet. At most one of ``complete`` and ``recording`` is true; neither is for a
+    killed run's file.
     """
 
     id: str
@@ -169,6 +174,7 @@ class RecordingInfo:
     started_at: str
     complete: bool
     tick_count: int | None
+    recording: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -477,7 +483,7 @@ class Recorder:
         run = self._run
         if run is None:
             return None
-        return RecordingInfo(run.id, run.path, run.size, _started_at(run.id), False, None)
+        return RecordingInfo(run.id, run.path, run.size, _started_at(run.id), False, None, True)
 
     def start_run(self, config: Mapping[str, Any], *, t_ns: int) -> RecordingInfo:
         """Open a new recording, write /config (``config`` and run metadata) at ``t_ns``.
@@ -548,7 +554,7 @@ class Recorder:
             atexit.register(self._stop_at_exit)
             log.info("recording %s to %s", recording_id, path)
             return RecordingInfo(
-                recording_id, path, run.size, _started_at(recording_id), False, None
+                recording_id, path, run.size, _started_at(recording_id), False, None, True
             )
 
     def _create_file(self, started: datetime) -> tuple[str, Path, IO[bytes]]:
@@ -556,9 +562,13 @@ class Recorder:
             recording_id = f"{started:%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
             path = self.directory / f"{recording_id}{_SUFFIX}"
             try:
-                return recording_id, path, open(path, "xb")
+                file = open(path, "xb")  # noqa: SIM115 (kept open for the run, closed by _finish)
             except FileExistsError:
                 continue
+            # held until the file is closed (or the process dies): list_recordings tells a
+            # recording being written from a killed one by it
+            fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return recording_id, path, file
         raise RecorderError(f"could not create a new recording file in {self.directory}")
 
     def stop_run(self) -> RecordingInfo | None:
@@ -761,6 +771,9 @@ def open_recording(directory: str | os.PathLike[str], recording_id: str) -> Reco
 
 def _describe(path: Path) -> RecordingInfo:
     with open(path, "rb") as f:
+        # the lock first: a writer that finishes after this still shows as complete below,
+        # never as neither complete nor recording
+        locked = _locked(f)
         size = os.fstat(f.fileno()).st_size
         footer = _read_footer(f, size)
         ticks = None
@@ -769,6 +782,7 @@ def _describe(path: Path) -> RecordingInfo:
                 ticks = _tick_count(f, footer, size)
             except Exception:  # a damaged summary: the count is just not cheap to know
                 ticks = None
+        recording = footer is None and locked
     return RecordingInfo(
         id=path.stem,
         path=path,
@@ -776,7 +790,18 @@ def _describe(path: Path) -> RecordingInfo:
         started_at=_started_at(path.stem),
         complete=footer is not None,
         tick_count=ticks,
+        recording=recording,
     )
+
+
+def _locked(f: IO[bytes]) -> bool:
+    """Whether a Recorder holds the file's write lock (it is writing the file)."""
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    return False
 
 
 def _read_footer(f: IO[bytes], size: int) -> Footer | None:

@@ -30,8 +30,13 @@ POLL_S = 0.01  # the feed thread looks at its queue this often
 
 
 class RecordingFeed:
-    def __init__(self, directory: Path, config: Mapping[str, Any]) -> None:
+    """``t0_unix_ns``: the Unix time, ns, of service time 0 (``ControlService.t0_unix_ns``):
+    a frame or event at service time ``t`` is logged at ``t0_unix_ns + t * 1e9``, so tools
+    show the run's real date and time (docs/recordings.md)."""
+
+    def __init__(self, directory: Path, config: Mapping[str, Any], *, t0_unix_ns: int) -> None:
         self.directory = directory
+        self._t0_ns = t0_unix_ns
         self.recorder = Recorder(directory)
         self._config = dict(config)
         self._queue: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
@@ -70,13 +75,13 @@ class RecordingFeed:
                     t = float(frame["t"])
                     running = frame["state"] == "RUNNING"
                     if running and not recording:
-                        info = rec.start_run(self._config, t_ns=int(t * 1e9))
+                        info = rec.start_run(self._config, t_ns=self._t_ns(t))
                         recording, left_running_at = True, None
                         log.info("recording %s", info.path)
                     elif recording and not running:
                         left_running_at = t if left_running_at is None else left_running_at
                         if t - left_running_at > TAIL_S:
-                            rec.write_tick(int(t * 1e9), encoded or frame)
+                            rec.write_tick(self._t_ns(t), encoded or frame)
                             done = rec.stop_run()
                             recording = False
                             if done is not None:
@@ -85,12 +90,15 @@ class RecordingFeed:
                     elif running:
                         left_running_at = None
                     if recording:
-                        rec.write_tick(int(t * 1e9), encoded or frame)
+                        rec.write_tick(self._t_ns(t), encoded or frame)
                 elif kind == "event" and recording:
-                    rec.write_event(int(float(data["t"]) * 1e9), data)
+                    rec.write_event(self._t_ns(float(data["t"])), data)
             except Exception:  # a recording failure must never stop the service
                 log.exception("recording failed")
         rec.stop_run()
+
+    def _t_ns(self, t: float) -> int:
+        return self._t0_ns + round(t * 1e9)
 
     @property
     def current_id(self) -> str | None:

@@ -6,8 +6,10 @@
     STOPPED_BY_ESTOP | FAULT ---reset---> IDLE
 
 Only RUNNING sends non-zero voltages. E-stop always wins: it is taken from any state, and
-nothing but ``reset`` leaves STOPPED_BY_ESTOP. ``start`` is refused (with the reason) unless
-the state is IDLE and the link is OK.
+nothing but ``reset`` leaves STOPPED_BY_ESTOP. A request whose end state already holds
+changes nothing and is no error (``stop`` when not RUNNING, ``estop`` when already
+STOPPED_BY_ESTOP, ``reset`` in IDLE); one that cannot be made is refused with the reason
+(``start`` unless IDLE with the link OK, ``reset`` while RUNNING).
 """
 
 from __future__ import annotations
@@ -53,11 +55,20 @@ class StateMachine:
         del self.history[:-200]
         return tr
 
-    def start(self, t: float, *, link_ok: bool) -> Transition:
+    def start_refusal(self, *, link_ok: bool) -> str | None:
+        """Why ``start`` would be refused now, or None when it would be taken."""
+        if self.state is State.RUNNING:
+            return "cannot start: already RUNNING"
         if self.state is not State.IDLE:
-            raise TransitionRefusedError(f"cannot start from {self.state}: reset first")
+            return f"cannot start from {self.state}: reset first (POST /api/estop/reset)"
         if not link_ok:
-            raise TransitionRefusedError("cannot start: the link to the robot is not OK")
+            return "cannot start: the link to the robot is not OK"
+        return None
+
+    def start(self, t: float, *, link_ok: bool) -> Transition:
+        refusal = self.start_refusal(link_ok=link_ok)
+        if refusal is not None:
+            raise TransitionRefusedError(refusal)
         return self._go(State.RUNNING, "start requested", t)
 
     def stop(self, t: float) -> Transition | None:
@@ -77,6 +88,13 @@ class StateMachine:
         return None
 
     def reset(self, t: float) -> Transition | None:
+        """STOPPED_BY_ESTOP or FAULT -> IDLE; nothing to do in IDLE; refused while RUNNING
+        (a reset does not stop a robot: stop or e-stop does)."""
         if self.state in (State.STOPPED_BY_ESTOP, State.FAULT):
             return self._go(State.IDLE, "reset requested", t)
+        if self.state is State.RUNNING:
+            raise TransitionRefusedError(
+                "nothing to reset: the robot is RUNNING (reset leaves STOPPED_BY_ESTOP or "
+                "FAULT); stop it with the run action stop, or e-stop"
+            )
         return None

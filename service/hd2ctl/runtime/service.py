@@ -102,9 +102,13 @@ class RequestRefusedError(RuntimeError):
 
 @dataclass(frozen=True, slots=True)
 class Event:
+    """One event: service time ``t`` (s), ``kind``, its fields; ``seq`` numbers the events
+    of a service from 0 (the API process merges the events of replies and snapshots by it)."""
+
     t: float
     kind: str
     detail: dict[str, Any] = field(default_factory=dict)
+    seq: int = -1
 
 
 @dataclass(slots=True)
@@ -201,6 +205,8 @@ class ControlService:
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0 = time.monotonic()
+        # the Unix time of service time 0, ns: recordings stamp ticks and events with it
+        self.t0_unix_ns = time.time_ns() - round((time.monotonic() - self._t0) * 1e9)
         self._error: BaseException | None = None
         # snapshots, replaced (never mutated) by the loop thread
         self._status: dict[str, Any] = {}
@@ -212,7 +218,8 @@ class ControlService:
         # the API process can tell a snapshot built before a change it has seen applied)
         self.applied = 0
         self.local_address: tuple[str, int] | None = None
-        self.events: list[Event] = []
+        self.events: list[Event] = []  # the last 500, oldest first
+        self._event_seq = 0
 
     # --- life cycle (any thread) ------------------------------------------------------------
     def attach(self, sink: TickSink) -> None:
@@ -504,8 +511,8 @@ class ControlService:
             self._apply_estop(request.reason, t)
             return self._publish_status()
         if isinstance(request, Reset):
+            tr = self.machine.reset(t)  # refused while RUNNING
             self.link.clear_estop()
-            tr = self.machine.reset(t)
             if tr is not None:
                 self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": tr.reason})
             return self._publish_status()
@@ -522,12 +529,10 @@ class ControlService:
 
     def _run_action(self, action: str, t: float) -> dict[str, Any]:
         if action == "start":
-            heavy_loss = self._heavy_loss()
-            if heavy_loss is not None and self.machine.state is State.IDLE:
-                # it would FAULT at once
-                raise RequestRefusedError(f"start refused: {heavy_loss}")
-            link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
-            tr = self.machine.start(t, link_ok=link_ok)
+            refusal = self._start_refusal()
+            if refusal is not None:
+                raise TransitionRefusedError(refusal)
+            tr = self.machine.start(t, link_ok=True)
             self.reference.restart_at(self.engine.model.model().x)
             for c in self.engine.controllers.values():
                 c.reset(None)
@@ -543,6 +548,17 @@ class ControlService:
         else:
             raise ValueError(f"unknown action {action!r}")
         return self._publish_status()
+
+    def _start_refusal(self) -> str | None:
+        """Why a start would be refused now (the 409's reason), or None: the state must be
+        IDLE, the link not LOST with a sample received, the loss guard not deciding."""
+        link_ok = self.link.monitor.state is not LinkState.LOST and self.counters.samples > 0
+        refusal = self.machine.start_refusal(link_ok=link_ok)
+        if refusal is None:
+            heavy_loss = self._heavy_loss()
+            if heavy_loss is not None:  # it would FAULT at once
+                return f"start refused: {heavy_loss}"
+        return refusal
 
     def _set_gains(self, g: SetGains, t: float) -> dict[str, Any]:
         s = self.settings
@@ -572,7 +588,8 @@ class ControlService:
 
     # --- snapshots and frames ---------------------------------------------------------------
     def _event(self, t: float, kind: str, detail: dict[str, Any]) -> None:
-        ev = Event(t, kind, detail)
+        ev = Event(t, kind, detail, self._event_seq)
+        self._event_seq += 1
         self.events.append(ev)
         del self.events[:-500]
         for sink in self._sinks:
@@ -608,6 +625,8 @@ class ControlService:
             "identifier_resets": list(self.engine.identifier.counters.resets),
             "robot_status": [f.name for f in _flags(self.link.status)],
             "phase_lead_s": None if self.phase is None else self.phase.lead,
+            "geometry": {"r": self.geometry.r, "R": self.geometry.R},
+            "start_refusal": self._start_refusal(),
         }
         self._status = st
         return st

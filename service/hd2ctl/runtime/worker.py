@@ -114,10 +114,22 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
+def encode_events(events: list[Event]) -> list[dict[str, Any]]:
+    return [{"t": e.t, "kind": e.kind, "seq": e.seq, "detail": e.detail} for e in events]
+
+
 def _reply(
-    service: ControlService, sender: DatagramSender, request_id: int, fut: Future[Any]
+    service: ControlService,
+    sender: DatagramSender,
+    request_id: int,
+    events_after: int,
+    fut: Future[Any],
 ) -> None:
-    """Send the loop's answer to one request (called in the loop thread: never blocks)."""
+    """Send the loop's answer to one request (called in the loop thread: never blocks),
+    with the events the API process has not seen (``seq > events_after``, at most 100): the
+    request's own among them, so GET /api/events shows an applied change once its reply is
+    in."""
+    events = encode_events([e for e in service.events[-100:] if e.seq > events_after])
     exc = fut.exception()
     if exc is None:
         sender.send(
@@ -127,13 +139,23 @@ def _reply(
                 "ok": True,
                 "result": fut.result(),
                 "applied": service.applied,
+                "events": events,
             }
         )
         return
     kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
     if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
         kind = "error"
-    sender.send({"type": "reply", "id": request_id, "ok": False, "error": str(exc), "kind": kind})
+    sender.send(
+        {
+            "type": "reply",
+            "id": request_id,
+            "ok": False,
+            "error": str(exc),
+            "kind": kind,
+            "events": events,
+        }
+    )
 
 
 def _snapshots(
@@ -145,8 +167,7 @@ def _snapshots(
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
         applied = service.applied  # first: every part read below is at least this new
-        events = service.events
-        new = [{"t": e.t, "kind": e.kind, **e.detail} for e in events[-100:]]
+        new = encode_events(service.events[-100:])
         status = dict(service.status())
         status["recording_id"] = None if feed is None else feed.current_id
         status["ipc_dropped"] = frames.dropped  # frames the API process had no room for
@@ -185,7 +206,9 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     service = ControlService(config, robot)
     feed = None
     if config.service.record:
-        feed = RecordingFeed(Path(config.service.record_dir), config.public())
+        feed = RecordingFeed(
+            Path(config.service.record_dir), config.public(), t0_unix_ns=service.t0_unix_ns
+        )
     frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
     service.attach(frames)
     stopping = threading.Event()
@@ -244,8 +267,9 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
                     }
                 )
                 continue
+            events_after = int(msg.get("events_after", -1))
             service.submit(request).add_done_callback(
-                functools.partial(_reply, service, sender, request_id)
+                functools.partial(_reply, service, sender, request_id, events_after)
             )
     finally:
         stopping.set()
