@@ -187,10 +187,13 @@ def create_app(
             raise HTTPException(422, error_detail(("body",), str(exc))) from None
 
     # --- state -------------------------------------------------------------------------------
+    def status() -> dict[str, Any]:
+        return _clean({**service.status(), "viewer_url": viewer_url, "version": __version__})
+
     @app.get("/api/status", tags=["state"])
     async def get_status() -> dict[str, Any]:
         """State machine, addresses, counters."""
-        return _clean({**service.status(), "viewer_url": viewer_url, "version": __version__})
+        return status()
 
     @app.get("/api/events", tags=["state"])
     async def get_events(limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[dict[str, Any]]:
@@ -241,21 +244,22 @@ def create_app(
     # --- run control ---------------------------------------------------------------------------
     @app.post("/api/run", tags=["run"], dependencies=writer)
     async def post_run(body: RunIn) -> dict[str, Any]:
-        """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier."""
-        result: dict[str, Any] = await apply(RunAction(body.action))
-        return result
+        """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier; the status
+        after it."""
+        await apply(RunAction(body.action))
+        return status()  # the reply's status is in it already (read your writes)
 
     @app.post("/api/estop", tags=["run"])
     async def post_estop() -> dict[str, Any]:
         """E-stop: zero volts and the robot's e-stop latch, from any state. No token needed."""
-        result: dict[str, Any] = await apply(Estop("e-stop requested over HTTP"))
-        return result
+        await apply(Estop("e-stop requested over HTTP"))
+        return status()
 
     @app.post("/api/estop/reset", tags=["run"], dependencies=writer)
     async def post_estop_reset() -> dict[str, Any]:
         """Leave STOPPED_BY_ESTOP or FAULT for IDLE (the only way out of either)."""
-        result: dict[str, Any] = await apply(Reset())
-        return result
+        await apply(Reset())
+        return status()
 
     # --- link and loop -------------------------------------------------------------------------
     @app.get("/api/link", tags=["link"])
