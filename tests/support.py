@@ -17,8 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# lines the executable-docs test leaves for pytest's summary (tests/conftest.py prints them)
+DOC_EXAMPLES_SUMMARY = pytest.StashKey[list[str]]()
 
 
 def free_port() -> int:

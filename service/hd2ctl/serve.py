@@ -207,11 +207,13 @@ READY_WAIT_WARN_S = 5.0
 def _announce_ready(server: Any, service: Any, t0: float, done: threading.Event) -> None:
     """Log "ready" once HTTP listens and a start would be accepted (the control process's
     ``start_refusal`` is null: link OK with a sample received); say what it waits for when
-    that takes longer than READY_WAIT_WARN_S."""
+    that takes READY_WAIT_WARN_S longer than HTTP."""
     warned = False
+    http_up: float | None = None
     while not done.wait(0.02):
         if not server.started:
             continue
+        http_up = time.monotonic() if http_up is None else http_up
         refusal = service.status().get("start_refusal", "no status from the control process")
         if refusal is None:
             sock = server.servers[0].sockets[0]
@@ -224,7 +226,7 @@ def _announce_ready(server: Any, service: Any, t0: float, done: threading.Event)
                 url,
             )
             return
-        if not warned and time.monotonic() - t0 > READY_WAIT_WARN_S:
+        if not warned and time.monotonic() - http_up > READY_WAIT_WARN_S:
             log.warning("HTTP is up, but a start would be refused (%s): waiting", refusal)
             warned = True
 
