@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One-time set-up of a fresh Debian/Ubuntu machine (idempotent; fast when already done):
-# system packages (gcc for the firmware codec test, Chromium for the browser tests), the
+# system packages (gcc for the firmware codec test, Chromium for the browser tests, curl for
+# the documents' examples), the
 # Python package with its dev extra, and the dashboard's npm packages.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,6 +11,7 @@ command -v gcc >/dev/null 2>&1 || need_apt+=(gcc)
 command -v g++ >/dev/null 2>&1 || need_apt+=(g++)
 command -v chromium >/dev/null 2>&1 || need_apt+=(chromium chromium-driver)
 command -v npm >/dev/null 2>&1 || need_apt+=(nodejs npm)
+command -v curl >/dev/null 2>&1 || need_apt+=(curl)  # the documents' examples (tests)
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     echo "setup: installing ${need_apt[*]} with apt-get" >&2
