@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One-time set-up of a fresh Debian/Ubuntu machine (idempotent; fast when already done):
 # system packages (gcc for the firmware codec test, Chromium for the browser tests, curl for
-# the documents' examples), the
-# Python package with its dev extra, and the dashboard's npm packages.
+# the documents' examples), the Python package with its dev extra, and the dashboard's npm
+# packages.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
