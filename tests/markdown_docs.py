@@ -146,8 +146,14 @@ def section(doc: str, heading_prefix: str) -> str:
 
 
 def code_spans(markdown: str) -> list[str]:
-    """The text of every `code span` in a piece of Markdown source."""
-    return re.findall(r"`([^`]+)`", markdown)
+    """The text of every `code span` in a piece of Markdown source (not fenced blocks)."""
+    return [
+        child.content
+        for tok in MarkdownIt("commonmark").enable("table").parse(markdown)
+        if tok.type == "inline"
+        for child in tok.children or ()
+        if child.type == "code_inline"
+    ]
 
 
 def json_keys(text: str) -> set[str]:
