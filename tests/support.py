@@ -30,7 +30,7 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
     # not the caller's HD2CTL_* variables: the service refuses one that names no key (a test
     # harness's own, such as HD2CTL_FAULTS_RT), and each test passes the ones it means
     env = {k: v for k, v in os.environ.items() if not k.startswith("HD2CTL_")}
@@ -69,7 +69,7 @@ def emulator(*args: str) -> Iterator[Emulator]:
         ],
         stdout=subprocess.PIPE,
         text=True,
-        env=_env(),
+        env=child_env(),
     )
     assert proc.stdout is not None
     ready = json.loads(proc.stdout.readline())
@@ -117,7 +117,7 @@ def service(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> It
             stdout=out,
             stderr=subprocess.STDOUT,
             text=True,
-            env={**_env(), **(env or {})},
+            env={**child_env(), **(env or {})},
         )
     svc = Service(proc, f"http://127.0.0.1:{port}", log)
     try:
