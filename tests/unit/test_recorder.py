@@ -311,6 +311,27 @@ def test_live_recording_is_readable_before_stop(tmp_path: Path) -> None:
 # --- listing and ids -------------------------------------------------------------------------
 
 
+def test_the_listing_says_recording_while_a_recorder_writes_and_complete_once_it_stopped(
+    tmp_path: Path,
+) -> None:
+    # issue 19: the API took "recording" from a status snapshot that lagged the file
+    rec = Recorder(tmp_path, flush_interval_s=0.05)
+    info = rec.start_run(CONFIG, t_ns=T0)
+    assert info.recording and rec.current is not None and rec.current.recording
+    (live,) = list_recordings(tmp_path)
+    assert (live.complete, live.recording) == (False, True)
+    rec.write_tick(T0, frame(0))
+    rec.stop_run()
+    (done,) = list_recordings(tmp_path)
+    assert (done.complete, done.recording) == (True, False)
+    killed = tmp_path / "20200101T000000Z-abcdef.mcap"  # no footer and no writer: neither
+    killed.write_bytes(info.path.read_bytes()[:-50])
+    assert (
+        open_recording(tmp_path, killed.stem).complete,
+        open_recording(tmp_path, killed.stem).recording,
+    ) == (False, False)
+
+
 def test_list_recordings_and_open_recording(tmp_path: Path) -> None:
     first, _ = record(tmp_path, 20)
     second, _ = record(tmp_path, 30)
