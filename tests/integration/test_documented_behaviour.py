@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import subprocess
 import threading
 import time
@@ -24,7 +25,16 @@ from websockets.sync.client import connect
 
 from hd2ctl.runtime.recorder import read_config, read_events, read_ticks
 from markdown_docs import ROOT, section
-from support import Service, child_env, free_port, serve_argv, service, start_running, stop
+from support import (
+    Service,
+    child_env,
+    emulator,
+    free_port,
+    serve_argv,
+    service,
+    start_running,
+    stop,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -305,25 +315,63 @@ def test_recordings_have_unix_epoch_times_and_the_plot_paths_of_recordings_md(
         assert len(numbers) >= 0.95 * len(values), (p, values[:3])
 
 
-# --- docs/dashboard.md and docs/deploy.md: a loopback host, the ready line -----------------
+# --- docs/deploy.md: the ready line ---------------------------------------------------------
 
 
-@dataclass
-class _Loopback:
-    url: str
-    log: Path
-    start_right_after_ready: httpx.Response
-    status: dict[str, Any]
+def _udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
-@pytest.fixture(scope="module")
-def loopback(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Loopback]:
-    """``hd2ctl serve --host 127.0.0.2`` with the 3D viewer; a start POSTed the moment the
-    log says "ready"."""
-    tmp = tmp_path_factory.mktemp("loopback")
-    port, viewer = free_port(), free_port()
-    log = tmp / "service.log"
-    argv = serve_argv(port, tmp / "recordings", "--host", "127.0.0.2")
+def _wait_log(log: Path, text: str, proc: subprocess.Popen[str], timeout: float) -> float:
+    t_end = time.monotonic() + timeout
+    while text not in log.read_text():
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < t_end, f"no {text!r} in {timeout} s: {log.read_text()}"
+        time.sleep(0.005)
+    return time.monotonic()
+
+
+def test_the_ready_line_waits_for_the_robot_and_a_start_right_after_it_is_accepted(
+    tmp_path: Path,
+) -> None:
+    # issue 19: a start right after "ready in 2.2 s" got 409 "link ... not OK". Here the
+    # robot (an emulator on a port chosen beforehand) comes up only after the service.
+    robot, port, log = _udp_port(), free_port(), tmp_path / "service.log"
+    argv = serve_argv(port, tmp_path / "recordings", "--robot", f"127.0.0.1:{robot}")
+    with log.open("w") as out:
+        proc = subprocess.Popen(
+            argv,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**child_env(), **STALL_TOLERANT},
+        )
+    try:
+        _wait_log(log, "HTTP is up, but a start would be refused", proc, 60)
+        text = log.read_text()
+        assert "ready in" not in text, text
+        assert "cannot start: the link to the robot is not OK" in text
+        with emulator("--port", str(robot), "--watchdog", "0.5"):
+            _wait_log(log, "ready in", proc, 30)
+            r = httpx.post(f"http://127.0.0.1:{port}/api/run", json={"action": "start"}, timeout=5)
+            assert r.status_code == 200 and r.json()["state"] == "RUNNING", r.text
+            httpx.post(f"http://127.0.0.1:{port}/api/run", json={"action": "stop"}, timeout=5)
+    finally:
+        stop(proc)
+
+
+# --- docs/dashboard.md: a loopback host -----------------------------------------------------
+
+
+def test_a_loopback_host_keeps_the_viewer_on_it_and_the_log_says_this_machine_only(
+    tmp_path: Path,
+) -> None:
+    # issue 19: dashboard.md said the viewer stays on 127.0.0.1; with --host 127.0.0.2 it
+    # bound 127.0.0.2 (as it now documents), and the log warned "reachable from the network"
+    port, viewer, log = free_port(), free_port(), tmp_path / "service.log"
+    argv = serve_argv(port, tmp_path / "recordings", "--host", "127.0.0.2")
     argv[argv.index("--viewer-port") + 1] = str(viewer)
     with log.open("w") as out:
         proc = subprocess.Popen(
@@ -333,36 +381,14 @@ def loopback(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Loopback]:
             text=True,
             env={**child_env(), **STALL_TOLERANT},
         )
-    url = f"http://127.0.0.2:{port}"
     try:
-        t_end = time.monotonic() + 60
-        while "ready in" not in log.read_text():
-            assert proc.poll() is None, log.read_text()
-            assert time.monotonic() < t_end, log.read_text()
-            time.sleep(0.005)
-        with httpx.Client(base_url=url, timeout=5) as c:
-            first = c.post("/api/run", json={"action": "start"})
-            status = c.get("/api/status").json()
-            c.post("/api/run", json={"action": "stop"})
-        yield _Loopback(url, log, first, status)
+        _wait_log(log, "ready in", proc, 60)
+        status = httpx.get(f"http://127.0.0.2:{port}/api/status", timeout=5).json()
+        viewer_url = status["viewer_url"]
+        assert viewer_url == f"http://127.0.0.2:{viewer}", viewer_url
+        assert httpx.get(viewer_url, timeout=10).status_code == 200  # viser answers there
     finally:
         stop(proc)
-
-
-def test_a_start_right_after_the_ready_line_is_accepted(loopback: _Loopback) -> None:
-    # issue 19: a start right after "ready in 2.2 s" got 409 "link ... not OK"
-    r = loopback.start_right_after_ready
-    assert r.status_code == 200 and r.json()["state"] == "RUNNING", r.text
-
-
-def test_a_loopback_host_keeps_the_viewer_on_it_and_the_log_says_this_machine_only(
-    loopback: _Loopback,
-) -> None:
-    # issue 19: dashboard.md said the viewer stays on 127.0.0.1; with --host 127.0.0.2 it
-    # bound 127.0.0.2 (as it now documents), and the log warned "reachable from the network"
-    viewer_url = loopback.status["viewer_url"]
-    assert viewer_url.startswith("http://127.0.0.2:"), viewer_url
-    assert httpx.get(viewer_url, timeout=10).status_code == 200  # viser answers there
-    text = loopback.log.read_text()
+    text = log.read_text()
     assert "HTTP and the 3D viewer bound to 127.0.0.2 (this machine only" in text, text
     assert "reachable from the network" not in text

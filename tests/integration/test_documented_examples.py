@@ -18,10 +18,12 @@ run is printed in pytest's summary.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -109,6 +111,41 @@ def _scratch(tmp_path: Path) -> Path:
     return work
 
 
+def _run_script(script: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """The example in bash, in a process group of its own, which is ended afterwards: a
+    command that would serve until stopped (an illustrative line left unmarked) must not
+    outlive its example."""
+    proc = subprocess.Popen(
+        ["bash", "-c", "set -euo pipefail\n" + CURL + script],
+        cwd=cwd,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stdout, stderr = "", f"timed out after {timeout:g} s"
+    finally:
+        _end_group(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+
+def _end_group(proc: subprocess.Popen[str]) -> None:
+    """SIGTERM to what is left of the example's process group, SIGKILL after 10 s."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+        t_end = time.monotonic() + 10
+        while time.monotonic() < t_end:
+            proc.poll()  # reap the leader, or the group never empties
+            os.killpg(proc.pid, 0)  # ProcessLookupError once the group is empty
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
 def test_every_shell_example_in_the_documents_runs_against_a_real_service(
     served: Served, tmp_path: Path, request: pytest.FixtureRequest
 ) -> None:
@@ -123,14 +160,7 @@ def test_every_shell_example_in_the_documents_runs_against_a_real_service(
                 skipped.append(ex)
                 continue
             script = ex.script.replace("localhost:8000", address).replace("127.0.0.1:8000", address)
-            out = subprocess.run(
-                ["bash", "-c", "set -euo pipefail\n" + CURL + script],
-                cwd=work,
-                env=_env(),
-                capture_output=True,
-                text=True,
-                timeout=120,
-            )
+            out = _run_script(script, work)
             blocks += 1
             ran += len(ex.commands)
             print(f"{ex.where}: {len(ex.commands)} commands, exit {out.returncode}")

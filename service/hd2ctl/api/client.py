@@ -13,6 +13,7 @@ import concurrent.futures
 import itertools
 import json
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -67,6 +68,8 @@ class ControlClient:
                 str(child.fileno()),
                 "--robot",
                 f"{robot[0]}:{robot[1]}",
+                "--api-pid",
+                str(os.getpid()),
             ],
             stdin=subprocess.PIPE,
             pass_fds=(child.fileno(),),

@@ -200,7 +200,11 @@ def _realtime_below(prio: int) -> None:
         log.info("could not set SCHED_FIFO %d for the control process (%s)", prio - 1, exc)
 
 
-def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
+def run_worker(
+    config: ServiceConfig, robot: tuple[str, int], sock: socket.socket, api_pid: int
+) -> int:
+    """Run the control process until the API process says shutdown, closes its end, or is
+    gone (``api_pid`` is no longer this process's parent)."""
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
@@ -228,7 +232,6 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
     )
     reporter.start()
     sock.settimeout(0.2)
-    parent = os.getppid()
     try:
         while not stopping.is_set():
             try:
@@ -237,8 +240,11 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
                 # a datagram socket pair gives no end-of-file when the API process dies
                 # (SIGKILL, the OOM killer): without this the loop would drive the robot on
                 # with no API left to stop it
-                if os.getppid() != parent:
-                    log.error("the API process (pid %d) is gone: stopping", parent)
+                # the pid the API process gave, not getppid() at this point: an API process
+                # that died during the start-up (seconds of imports and JIT warm-up on a
+                # loaded machine) has made init the parent by now, and that orphan ran on
+                if os.getppid() != api_pid:
+                    log.error("the API process (pid %d) is gone: stopping", api_pid)
                     break
                 continue
             except OSError:
@@ -285,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hd2ctl.runtime.worker")
     parser.add_argument("--fd", type=int, required=True)
     parser.add_argument("--robot", required=True)
+    parser.add_argument("--api-pid", type=int, required=True, help="the API process's pid")
     args = parser.parse_args(argv)
     config = ServiceConfig.model_validate(json.loads(sys.stdin.read()))
     logging.basicConfig(
@@ -294,8 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(config.service.switch_interval)
     sock = socket.socket(fileno=args.fd)
     t0 = time.monotonic()
-    log.info("control process starting (pid from parent), robot %s", args.robot)
-    code = run_worker(config, parse_address(args.robot), sock)
+    log.info("control process starting (API process pid %d), robot %s", args.api_pid, args.robot)
+    code = run_worker(config, parse_address(args.robot), sock, args.api_pid)
     log.info("control process ran %.1f s", time.monotonic() - t0)
     return code
 
