@@ -150,9 +150,17 @@ def run_serve(args: argparse.Namespace) -> int:
         level=config.service.log_level.upper(),
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
     )
+    flags = _overrides(args)
     for s in from_env:
         secret = s.path in (("service", "token"), ("robot", "key"))
-        log.info("%s sets %s%s", s.var, ".".join(s.path), "" if secret else f" = {s.value!r}")
+        flag = len(s.path) == 2 and flags.get(s.path[0], {}).get(s.path[1]) is not None
+        log.info(
+            "%s sets %s%s%s",
+            s.var,
+            ".".join(s.path),
+            "" if secret else f" = {s.value!r}",
+            " (a command-line flag overrides it)" if flag else "",
+        )
     log.info(
         "geometry given to the identifier and the controllers: r = %g m (sprocket radius), "
         "R = %g m (half track width)",
