@@ -9,10 +9,13 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
+import pytest
 from markdown_it import MarkdownIt
 from markdown_it.token import Token
 
 ROOT = Path(__file__).resolve().parents[1]
+# the executable-docs test's summary lines, printed by tests/integration/conftest.py
+DOC_EXAMPLES_SUMMARY = pytest.StashKey[list[str]]()
 SHELL_LANGUAGES = ("sh", "bash", "shell", "console")
 ILLUSTRATIVE = re.compile(r"^#\s*illustrative\b\W*(.*)$", re.IGNORECASE)
 

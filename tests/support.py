@@ -17,11 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# lines the executable-docs test leaves for pytest's summary (tests/conftest.py prints them)
-DOC_EXAMPLES_SUMMARY = pytest.StashKey[list[str]]()
 
 
 def free_port() -> int:
@@ -31,6 +28,11 @@ def free_port() -> int:
 
 
 def child_env() -> dict[str, str]:
+    """The environment of a service or emulator a test starts (the source tree's package)."""
+    return _env()
+
+
+def _env() -> dict[str, str]:
     # not the caller's HD2CTL_* variables: the service refuses one that names no key (a test
     # harness's own, such as HD2CTL_FAULTS_RT), and each test passes the ones it means
     env = {k: v for k, v in os.environ.items() if not k.startswith("HD2CTL_")}
@@ -69,7 +71,7 @@ def emulator(*args: str) -> Iterator[Emulator]:
         ],
         stdout=subprocess.PIPE,
         text=True,
-        env=child_env(),
+        env=_env(),
     )
     assert proc.stdout is not None
     ready = json.loads(proc.stdout.readline())
@@ -117,7 +119,7 @@ def service(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> It
             stdout=out,
             stderr=subprocess.STDOUT,
             text=True,
-            env={**child_env(), **(env or {})},
+            env={**_env(), **(env or {})},
         )
     svc = Service(proc, f"http://127.0.0.1:{port}", log)
     try:

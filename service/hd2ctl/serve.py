@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -196,17 +195,15 @@ def _make_server_class() -> Any:
 
 
 def is_loopback(host: str) -> bool:
-    """Whether binding ``host`` keeps a server on this machine: a loopback address (all of
-    127.0.0.0/8, ::1) or a name that resolves to loopback addresses only."""
+    """Whether binding ``host`` keeps a server on this machine: "localhost" or a loopback
+    address (all of 127.0.0.0/8, ::1). Any other name counts as the network: it could
+    resolve to anything."""
+    if host == "localhost":
+        return True
     try:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
-        pass
-    try:
-        infos = socket.getaddrinfo(host, None)
-    except OSError:
         return False
-    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 READY_WAIT_WARN_S = 5.0

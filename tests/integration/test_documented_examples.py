@@ -36,6 +36,7 @@ import pytest
 import websockets
 
 from markdown_docs import (
+    DOC_EXAMPLES_SUMMARY,
     ROOT,
     code_spans,
     fences,
@@ -44,12 +45,18 @@ from markdown_docs import (
     shell_examples,
     table_after,
 )
-from support import DOC_EXAMPLES_SUMMARY, free_port, serve_argv, stop
+from support import free_port, serve_argv, stop
 
 pytestmark = pytest.mark.integration
 
 DOCS = ("README.md", "docs/api.md", "docs/deploy.md", "docs/recordings.md")
 CURL = 'curl() { command curl --fail-with-body --silent --show-error --max-time 20 "$@"; }\n'
+# what the test never runs: it would install packages or change the machine (a copy of the
+# README's setup line, run unmarked from a scratch directory, reinstalled the package there)
+_CHANGES_THE_MACHINE = re.compile(
+    r"deploy/setup\.sh|\bsudo\b|\bpip3?[\"']? (install|wheel)\b|-m venv\b|\bapt(-get)? |"
+    r"\bsystemctl\b|\buseradd\b|\bnpm (install|ci)\b"
+)
 
 
 def _bin_dir() -> Path:
@@ -158,6 +165,12 @@ def test_every_shell_example_in_the_documents_runs_against_a_real_service(
         for ex in shell_examples(doc):
             if ex.illustrative is not None:
                 skipped.append(ex)
+                continue
+            if _CHANGES_THE_MACHINE.search(ex.script):
+                failures.append(
+                    f"{ex.where}: installs or changes the machine; mark it "
+                    f"'# illustrative: why' (this test does not run such examples)\n{ex.script}"
+                )
                 continue
             script = ex.script.replace("localhost:8000", address).replace("127.0.0.1:8000", address)
             out = _run_script(script, work)

@@ -25,3 +25,8 @@ from hd2ctl.serve import is_loopback
 )
 def test_loopback_addresses_are_told_from_network_ones(host: str, loopback: bool) -> None:
     assert is_loopback(host) is loopback
+
+
+def test_a_host_name_other_than_localhost_counts_as_the_network() -> None:
+    # it could resolve to anything, and later to something else
+    assert is_loopback("hd2ctl-laptop.local") is False
