@@ -3,7 +3,8 @@
 # system's python3 (externally managed, PEP 668: nothing is installed into it). Idempotent,
 # and fast when already done. It installs:
 #   - with apt, what is missing of: python3-venv (`python3 -m venv` needs it), gcc and g++
-#     (the firmware codec test), Chromium (the browser tests);
+#     (the firmware codec test), Chromium and ChromeDriver (the browser
+#     tests), curl (the documents' examples, tests/integration/test_documented_examples.py);
 #   - the project's own virtual environment, .venv/, made with `python3 -m venv`, holding
 #     hd2ctl (editable) with its dev extra at the versions of constraints.txt (the lock),
 #     installed by uv (pip installs uv first, at its locked version).
@@ -16,7 +17,8 @@ need_apt=()
 [ -x .venv/bin/python ] || "$PYTHON" -c 'import ensurepip' 2>/dev/null || need_apt+=(python3-venv)
 command -v gcc >/dev/null 2>&1 || need_apt+=(gcc)
 command -v g++ >/dev/null 2>&1 || need_apt+=(g++)
-command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium chromium-driver)
+command -v curl >/dev/null 2>&1 || need_apt+=(curl)  # the documents' examples (tests)
 if [ ${#need_apt[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
     echo "setup: installing ${need_apt[*]} with apt-get" >&2

@@ -28,8 +28,15 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def child_env() -> dict[str, str]:
+    """The environment of a service or emulator a test starts (the source tree's package)."""
+    return _env()
+
+
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
+    # not the caller's HD2CTL_* variables: the service refuses one that names no key (a test
+    # harness's own, such as HD2CTL_FAULTS_RT), and each test passes the ones it means
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HD2CTL_")}
     env["PYTHONPATH"] = str(ROOT / "service") + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
@@ -48,8 +55,8 @@ def deploy_install_commands() -> str:
     """The shell block of docs/deploy.md's "## Install" section, as written there."""
     text = DEPLOY_DOC.read_text(encoding="utf-8")
     section = text.split("## Install", 1)[1].split("\n## ", 1)[0]
-    block = section.split("```sh\n", 1)[1].split("```", 1)[0]
-    return block
+    block = section.split("```sh", 1)[1].split("```", 1)[0]
+    return block.split("\n", 1)[1]  # the fence's info string (its marker) is not a command
 
 
 def install_as_deploy_doc_says(workdir: Path) -> Path:

@@ -101,6 +101,8 @@ class ValidationErrorOut(BaseModel):
 
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"  # package data: the dashboard, uPlot
+MAX_WINDOW = 64  # most unacknowledged telemetry messages a client may ask for
+FAR_BEHIND = 64  # frames due at once beyond which only the newest is sent
 
 
 class ControlHandle(Protocol):
@@ -284,10 +286,13 @@ def create_app(
         }
 
     # --- state -------------------------------------------------------------------------------
+    def status() -> dict[str, Any]:
+        return _clean({**service.status(), "viewer_url": viewer_url, "version": __version__})
+
     @app.get("/api/status", tags=["state"])
     async def get_status() -> dict[str, Any]:
         """State machine, addresses, counters."""
-        return _clean({**service.status(), "viewer_url": viewer_url, "version": __version__})
+        return status()
 
     @app.get("/api/events", tags=["state"])
     async def get_events(limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[dict[str, Any]]:
@@ -346,22 +351,23 @@ def create_app(
     # --- run control ---------------------------------------------------------------------------
     @app.post("/api/run", tags=["run"], **writes("RunIn"))
     async def post_run(request: Request) -> dict[str, Any]:
-        """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier."""
+        """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier; the status
+        after it."""
         body = await read_json(request, _RUN)
-        result: dict[str, Any] = await apply(RunAction(body.action))
-        return result
+        await apply(RunAction(body.action))
+        return status()  # the reply's status is in it already (read your writes)
 
     @app.post("/api/estop", tags=["run"], **writes(None, auth=False, refusals=False))
     async def post_estop() -> dict[str, Any]:
         """E-stop: zero volts and the robot's e-stop latch, from any state. No token needed."""
-        result: dict[str, Any] = await apply(Estop("e-stop requested over HTTP"))
-        return result
+        await apply(Estop("e-stop requested over HTTP"))
+        return status()
 
     @app.post("/api/estop/reset", tags=["run"], **writes(None))
     async def post_estop_reset() -> dict[str, Any]:
         """Leave STOPPED_BY_ESTOP or FAULT for IDLE (the only way out of either)."""
-        result: dict[str, Any] = await apply(Reset())
-        return result
+        await apply(Reset())
+        return status()
 
     # --- link and loop -------------------------------------------------------------------------
     @app.get("/api/link", tags=["link"])
@@ -463,7 +469,8 @@ def create_app(
     # --- live telemetry ------------------------------------------------------------------------
     @app.websocket("/ws/telemetry")
     async def ws_telemetry(ws: WebSocket) -> None:
-        """Frames (docs/api.md): ?rate=HZ (default 50) or ?rate=0 for every tick."""
+        """Frames (docs/api.md): ?rate=HZ (default 50) or ?rate=0 for every tick;
+        ?window=N: at most N messages not acknowledged, the newest frame kept meanwhile."""
         await ws.accept()
         try:
             rate = float(ws.query_params.get("rate", "50"))
@@ -472,7 +479,14 @@ def create_app(
         except ValueError:
             await ws.close(code=1008, reason="rate must be a number of Hz in [0, 10000]")
             return
-        await _stream(ws, service, rate)
+        window_text = ws.query_params.get("window")
+        window = None
+        if window_text is not None:
+            if not (window_text.isdigit() and 1 <= int(window_text) <= MAX_WINDOW):
+                await ws.close(code=1008, reason=f"window must be an integer in [1, {MAX_WINDOW}]")
+                return
+            window = int(window_text)
+        await _stream(ws, service, rate, window)
 
     _answer_other_methods(app)
     _document_bodies(app, bodies)
@@ -548,7 +562,17 @@ def _file_prefix(path: Path, size: int, chunk: int = 1 << 16) -> Iterator[bytes]
             yield data
 
 
-async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
+async def _stream(ws: WebSocket, service: ControlHandle, rate: float, window: int | None) -> None:
+    """The telemetry stream of one client (docs/api.md, "Telemetry frame").
+
+    Every ``interval`` the frames due since the last message go out as one message, numbered
+    ``seq`` from 1. With a ``window`` the client acknowledges messages
+    (``{"type": "ack", "seq": n}``, cumulative); while ``window`` messages are unacknowledged
+    nothing is sent and only the newest due frame is kept, the others counted in
+    ``dropped``: a client that stops reading gets, when it reads again, the messages already
+    in flight and then the newest frame. Without a window the frames queue in the socket
+    buffers (hundreds of KiB) before the server notices.
+    """
     T = service.T
     every = 1 if rate <= 0 or rate * T >= 1 else max(1, round(1 / (rate * T)))
     interval = max(T, every * T)
@@ -556,23 +580,55 @@ async def _stream(ws: WebSocket, service: ControlHandle, rate: float) -> None:
     cursor = hub.count
     await ws.send_text(
         json.dumps(
-            {"type": "hello", "period_s": T, "every": every, "schema": 1, "version": __version__}
+            {
+                "type": "hello",
+                "period_s": T,
+                "every": every,
+                "window": window,
+                "schema": 1,
+                "version": __version__,
+            }
         )
     )
-    sent = dropped = 0
-    try:
+    seq = acked = dropped = 0
+    pending: list[dict[str, Any]] = []
+
+    async def read_acks() -> None:
+        nonlocal acked
         while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            text = message.get("text")
+            try:
+                msg = json.loads(text or "")
+                n = int(msg["seq"]) if msg.get("type") == "ack" else None
+            except (ValueError, TypeError, KeyError, AttributeError):
+                continue  # not an ack: ignored
+            if n is not None and acked < n <= seq:
+                acked = n
+
+    reader = asyncio.create_task(read_acks())
+    reader.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieved: not logged
+    try:
+        while not reader.done():
             await asyncio.sleep(interval)
             frames, new_cursor = hub.frames_since(cursor, every=every)
-            behind = (new_cursor - cursor) // every - len(frames)
-            dropped += max(0, behind)
+            dropped += max(0, (new_cursor - cursor) // every - len(frames))  # out of the ring
             cursor = new_cursor
-            if not frames:
+            pending.extend(frames)
+            full = window is not None and seq - acked >= window
+            if len(pending) > 1 and (full or len(pending) > FAR_BEHIND):
+                dropped += len(pending) - 1  # the newest only
+                pending = pending[-1:]
+            if full or not pending:
                 continue
-            if len(frames) > 64:  # far behind: the newest only, the rest counted as dropped
-                dropped += len(frames) - 1
-                frames = frames[-1:]
-            await ws.send_text(json.dumps({"type": "frames", "frames": frames, "dropped": dropped}))
-            sent += len(frames)
+            seq += 1
+            await ws.send_text(
+                json.dumps({"type": "frames", "seq": seq, "frames": pending, "dropped": dropped})
+            )
+            pending = []
     except (WebSocketDisconnect, RuntimeError, ConnectionError):
         return
+    finally:
+        reader.cancel()

@@ -114,10 +114,22 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
+def encode_events(events: list[Event]) -> list[dict[str, Any]]:
+    return [{"t": e.t, "kind": e.kind, "seq": e.seq, "detail": e.detail} for e in events]
+
+
 def _reply(
-    service: ControlService, sender: DatagramSender, request_id: int, fut: Future[Any]
+    service: ControlService,
+    sender: DatagramSender,
+    request_id: int,
+    events_after: int,
+    fut: Future[Any],
 ) -> None:
-    """Send the loop's answer to one request (called in the loop thread: never blocks)."""
+    """Send the loop's answer to one request (called in the loop thread: never blocks),
+    with the events the API process has not seen (``seq > events_after``, at most 100): the
+    request's own among them, so GET /api/events shows an applied change once its reply is
+    in."""
+    events = encode_events([e for e in service.events[-100:] if e.seq > events_after])
     exc = fut.exception()
     if exc is None:
         sender.send(
@@ -127,13 +139,23 @@ def _reply(
                 "ok": True,
                 "result": fut.result(),
                 "applied": service.applied,
+                "events": events,
             }
         )
         return
     kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
     if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
         kind = "error"
-    sender.send({"type": "reply", "id": request_id, "ok": False, "error": str(exc), "kind": kind})
+    sender.send(
+        {
+            "type": "reply",
+            "id": request_id,
+            "ok": False,
+            "error": str(exc),
+            "kind": kind,
+            "events": events,
+        }
+    )
 
 
 def _snapshots(
@@ -145,8 +167,7 @@ def _snapshots(
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
         applied = service.applied  # first: every part read below is at least this new
-        events = service.events
-        new = [{"t": e.t, "kind": e.kind, **e.detail} for e in events[-100:]]
+        new = encode_events(service.events[-100:])
         status = dict(service.status())
         status["recording_id"] = None if feed is None else feed.current_id
         status["ipc_dropped"] = frames.dropped  # frames the API process had no room for
@@ -179,16 +200,19 @@ def _realtime_below(prio: int) -> None:
         log.info("could not set SCHED_FIFO %d for the control process (%s)", prio - 1, exc)
 
 
-def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socket) -> int:
-    # the API process, read before the slow start: one killed while this process was still
-    # starting (a test's start time-out) would otherwise leave it running, orphaned, for good
-    parent = os.getppid()
+def run_worker(
+    config: ServiceConfig, robot: tuple[str, int], sock: socket.socket, api_pid: int
+) -> int:
+    """Run the control process until the API process says shutdown, closes its end, or is
+    gone (``api_pid`` is no longer this process's parent)."""
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
     service = ControlService(config, robot)
     feed = None
     if config.service.record:
-        feed = RecordingFeed(Path(config.service.record_dir), config.public())
+        feed = RecordingFeed(
+            Path(config.service.record_dir), config.public(), t0_unix_ns=service.t0_unix_ns
+        )
     frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
     service.attach(frames)
     stopping = threading.Event()
@@ -216,8 +240,11 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
                 # a datagram socket pair gives no end-of-file when the API process dies
                 # (SIGKILL, the OOM killer): without this the loop would drive the robot on
                 # with no API left to stop it
-                if os.getppid() != parent:
-                    log.error("the API process (pid %d) is gone: stopping", parent)
+                # the pid the API process gave, not getppid() at this point: an API process
+                # that died during the start-up (seconds of imports and JIT warm-up on a
+                # loaded machine) has made init the parent by now, and that orphan ran on
+                if os.getppid() != api_pid:
+                    log.error("the API process (pid %d) is gone: stopping", api_pid)
                     break
                 continue
             except OSError:
@@ -246,8 +273,9 @@ def run_worker(config: ServiceConfig, robot: tuple[str, int], sock: socket.socke
                     }
                 )
                 continue
+            events_after = int(msg.get("events_after", -1))
             service.submit(request).add_done_callback(
-                functools.partial(_reply, service, sender, request_id)
+                functools.partial(_reply, service, sender, request_id, events_after)
             )
     finally:
         stopping.set()
@@ -263,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hd2ctl.runtime.worker")
     parser.add_argument("--fd", type=int, required=True)
     parser.add_argument("--robot", required=True)
+    parser.add_argument("--api-pid", type=int, required=True, help="the API process's pid")
     args = parser.parse_args(argv)
     config = ServiceConfig.model_validate(json.loads(sys.stdin.read()))
     logging.basicConfig(
@@ -272,8 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(config.service.switch_interval)
     sock = socket.socket(fileno=args.fd)
     t0 = time.monotonic()
-    log.info("control process starting (pid from parent), robot %s", args.robot)
-    code = run_worker(config, parse_address(args.robot), sock)
+    log.info("control process starting (API process pid %d), robot %s", args.api_pid, args.robot)
+    code = run_worker(config, parse_address(args.robot), sock, args.api_pid)
     log.info("control process ran %.1f s", time.monotonic() - t0)
     return code
 
