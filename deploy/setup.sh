@@ -35,13 +35,15 @@ want=$(cat constraints.txt pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "setup: installing hd2ctl[dev] into .venv at the versions of constraints.txt" >&2
     # uv (itself at the locked version) installs the rest: in parallel, several times faster
-    # than pip, which matters on a fresh machine. --compile-bytecode writes the .pyc files
-    # at install, as pip does: where PYTHONDONTWRITEBYTECODE is set, nothing would write them
-    # later, and every process (the service, its control process, each test's) would compile
-    # numpy, pydantic, FastAPI, ... from source at each start (32 s to ready instead of 5)
+    # than pip, which matters on a fresh machine
     .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt uv
-    .venv/bin/uv pip install -q --compile-bytecode --python .venv/bin/python \
-        -c constraints.txt -e ".[dev]"
+    .venv/bin/uv pip install -q --python .venv/bin/python -c constraints.txt -e ".[dev]"
+    # the .pyc files of what the service's processes import, written once here: where
+    # PYTHONDONTWRITEBYTECODE is set nothing would write them later, and every process would
+    # compile numpy, pydantic, FastAPI, viser ... from source at each start (32 s to ready
+    # instead of 5); compiling the whole venv at install instead takes minutes on 2 cores
+    env -u PYTHONDONTWRITEBYTECODE .venv/bin/python -c 'import hd2ctl.serve, hd2ctl.api.app
+import hd2ctl.runtime.worker, hd2ctl.robot.emulator_cli, hd2ctl.viewer.scene, uvicorn, pytest'
     echo "$want" >"$stamp"
 fi
 echo "setup: done ($(.venv/bin/hd2ctl --version | head -1)); run .venv/bin/hd2ctl serve" >&2
