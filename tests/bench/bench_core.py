@@ -169,9 +169,10 @@ def accuracy() -> None:
     if spec is None or spec.loader is None:
         raise RuntimeError("cannot load the identification tests")
     mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(HERE.parent))  # tests/: the module imports tests/bounds.py
     spec.loader.exec_module(mod)
     from hd2ctl.identification.ekf import EkfParams
-    from hd2ctl.robot.plant import ParameterChange, SensorModel
+    from hd2ctl.robot.plant import SensorModel
     from hd2ctl.types import STATE_NAMES
 
     head = " ".join(f"{n:>7}" for n in STATE_NAMES)
@@ -194,19 +195,12 @@ def accuracy() -> None:
                 print(f"{name:>8} {T * 1e3:>3g}ms  {cells}   {ratio.max():.3f}  {scored.max():.3f}")
     print(
         f"\nrecovery: default -> heavy at {mod.T_CHANGE:g} s; windows of {mod.RECOVERY_WINDOW}"
-        " samples; worst state's window RMSE / bound (under 1: under the bound)"
+        " samples; worst state's window RMSE over its steady level (either plant, settled)"
     )
-    print(f"{'T':>5} {'5-10 s':>8} {'10-11 s':>8} {'11-20 s':>8}  back under the bound at")
+    print(f"{'T':>5} {'peak':>8}  back within {mod.RECOVERED:g}x the steady level after")
     for T in (1e-3, 3e-3):
-        xs, errors, _ = mod.identification_run(
-            mod.PLANTS["default"], T, change=ParameterChange(mod.T_CHANGE, mod.PLANTS["heavy"])
-        )
-        t_end, ratio = mod.sliding_window_ratio(xs, errors, T, mod.RECOVERY_WINDOW)
-        spans = [(5.0, mod.T_CHANGE), (mod.T_CHANGE, mod.T_CHANGE + 1), (mod.T_CHANGE + 1, 99.0)]
-        worst = [ratio[(t_end >= a) & (t_end < b)].max() for a, b in spans]
-        late = np.flatnonzero((ratio >= 1.0) & (t_end >= mod.T_CHANGE))
-        back = f"{t_end[late[-1]] + T:.3f} s" if late.size else "never over it"
-        print(f"{T * 1e3:>3g}ms {worst[0]:>8.3f} {worst[1]:>8.3f} {worst[2]:>8.3f}  {back}")
+        fig = mod.recovery_figures(T)
+        print(f"{T * 1e3:>3g}ms {fig['peak']:>8.3f}  {fig['recovered_after_s']:.3f} s")
 
     print("\nEKF measurement noise R, default plant; RMSE of the currents (mA) and / range (%)")
     print(f"{'T':>5} {'R':>7} {'sensor':>10} {'i1 mA':>9} {'i2 mA':>9} {'i1 %':>7} {'i2 %':>7}")

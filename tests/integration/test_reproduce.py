@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+import bounds
 from hd2ctl.experiments.figures import FIGURE_SIZE_PX
 from hd2ctl.experiments.reproduce import (
     RESULTS_KEYS,
@@ -103,8 +104,13 @@ def test_reproduce_results_json_has_the_documented_keys_and_finite_numbers(
         assert 0 < s["max_abs_u"] <= 24.0
     assert doc["scenarios"]["simulation"]["controller"] == "inverse_optimal"
     assert doc["scenarios"]["comparison_super_twisting"]["controller"] == "super_twisting"
-    # SI units: the simulation tracks within a millimetre, so x is well below 1e-3 (m)
-    assert doc["scenarios"]["simulation"]["tracking_rmse"]["x"] < 1e-3
+    # the CLI's figures are the in-process simulation's, in SI units (m, rad): within the
+    # bounds test_inverse_optimal.py asserts on the same scenario
+    track = doc["scenarios"]["simulation"]["tracking_rmse"]
+    bounds.check(
+        "inverse_optimal_simulation",
+        {f"default.track.{axis}": track[axis] for axis in ("x", "y", "theta")},
+    )
 
 
 def test_reproduce_results_md_has_the_tables(

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import bounds
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
 from hd2ctl.control.reference import ReferenceRobot, Sinusoid
 from hd2ctl.control.super_twisting import SuperTwistingController
@@ -322,13 +323,13 @@ def test_engine_disarmed_sends_zero_but_keeps_identifying() -> None:
 
 # --- the closed loop -----------------------------------------------------------------------
 @pytest.mark.parametrize("controller", ["inverse_optimal", "super_twisting"])
-def test_engine_closed_loop_short_run_tracks_within_bounds(controller: str) -> None:
+def test_engine_closed_loop_short_run_tracks_within_the_measured_bounds(controller: str) -> None:
     sc = Scenario("short", controller, T, 3.0, SIMULATION_PROFILE, settings=TUNED)
     tr = simulate(sc)
-    track = tracking_rmse(tr, 2.0)
-    assert track["x"] < 1e-3 and track["y"] < 1e-3 and track["theta"] < 5e-3, track
     assert np.isfinite(tr.u).all() and np.abs(tr.u).max() <= TUNED.u_limit
     assert np.isfinite(tr.x).all() and np.isfinite(tr.x_used).all()
+    track = tracking_rmse(tr, 2.0)
+    bounds.check("engine_closed_loop", {f"{controller}.{a}": track[a] for a in ("x", "y", "theta")})
 
 
 @settings(max_examples=12, deadline=None)

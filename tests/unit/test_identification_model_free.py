@@ -2,9 +2,10 @@
 
 ONE identifier configuration -- default_structure(geometry, T), default EkfParams, seed 0 --
 told only the geometry (r, R) and the sample time T, identifies three plants with very
-different dynamics under a fixed open-loop voltage excitation. The bound: the one-step
+different dynamics under a fixed open-loop voltage excitation. The bounds: the one-step
 identification RMSE of every state (e = x(k) - xhat(k), Observation.error) over the last three
-quarters of a 20 s run is under 2% of that state's range (max - min) in the run.
+quarters of a 20 s run, over that state's range (max - min) in the run, within 1.5x of the
+figure measured for that plant, T and state (tests/bounds.toml), and under 2% everywhere.
 
 This file imports the plant: it plays the far side of the link (the robot), and hands the
 identifier nothing but the measured state, the applied voltages and the geometry.
@@ -20,6 +21,7 @@ from functools import cache
 import numpy as np
 import pytest
 
+import bounds
 from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
 from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel, TrackedRobotPlant
@@ -81,23 +83,49 @@ def rmse_over_range(xs: np.ndarray, errors: np.ndarray, start: int) -> np.ndarra
     return np.asarray(np.sqrt(np.mean(errors[start:] ** 2, axis=0)) / span)
 
 
-def sliding_window_ratio(
-    xs: np.ndarray, errors: np.ndarray, T: float, window: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """RMSE over each window of ``window`` samples / (BOUND x the state's range), worst state.
-
-    The range is the one of the bound (the state's range in the run). Returns the time of
-    each window's last sample and the ratio (under 1: under the bound).
-    """
+def window_rmse(xs: np.ndarray, errors: np.ndarray, window: int) -> np.ndarray:
+    """Per state, the RMSE of e over each window of ``window`` samples / the state's range in
+    the run; row j is the window of samples j..j+window-1."""
     span = xs.max(axis=0) - xs.min(axis=0)
     sq = np.vstack([np.zeros(N_STATES), np.cumsum(np.nan_to_num(errors) ** 2, axis=0)])
-    window_rmse = np.sqrt((sq[window:] - sq[:-window]) / window)  # row j: samples j..j+w-1
-    t_end = (np.arange(len(window_rmse)) + window - 1) * T
-    return t_end, (window_rmse / (BOUND * span)).max(axis=1)
+    return np.asarray(np.sqrt((sq[window:] - sq[:-window]) / window) / span)
 
 
-RECOVERY_WINDOW = 200  # samples per sliding window: 0.2 s at 1 ms, 0.6 s at 3 ms
+RECOVERY_WINDOW = 50  # samples per sliding window: 50 ms at 1 ms, 150 ms at 3 ms
 T_CHANGE = 10.0
+RECOVERED = 1.2  # back within 1.2x the steady level of every state: recovered
+
+
+def recovery_figures(T: float) -> dict[str, float]:
+    """The default plant turned into the heavy one at T_CHANGE (ParameterChange), identified on.
+
+    Each state's steady level is the worst window the identifier reaches when it is settled
+    on either plant: the change run's windows ending in 5 s .. T_CHANGE (default plant) and a
+    run on the heavy plant alone, windows ending from 5 s on. Returned: ``peak``, the worst
+    window after the change over that level (worst state), and ``recovered_after_s``, the
+    time from the change to the end of the last window over RECOVERED x the level (0 when
+    none is)."""
+    xs, errors, ident = identification_run(
+        PLANTS["default"], T, change=ParameterChange(T_CHANGE, PLANTS["heavy"])
+    )
+    assert ident.counters.resets == [0] * N_STATES  # followed without a guard reset
+    heavy_x, heavy_e, _ = _cached_run("heavy", T)
+    # the change really happened: at 15 s the speed is the heavy plant's, not the default's
+    k = round(15.0 / T)
+    assert abs(xs[k, 3] - heavy_x[k, 3]) < abs(xs[k, 3] - _cached_run("default", T)[0][k, 3])
+    w = RECOVERY_WINDOW
+    changed, heavy = window_rmse(xs, errors, w), window_rmse(heavy_x, heavy_e, w)
+    t_end = (np.arange(len(changed)) + w - 1) * T
+    steady = np.maximum(
+        changed[(t_end >= 5.0) & (t_end < T_CHANGE)].max(axis=0), heavy[t_end >= 5.0].max(axis=0)
+    )
+    after = t_end >= T_CHANGE
+    worst = (changed / steady).max(axis=1)
+    over = np.flatnonzero(after & (worst > RECOVERED))
+    return {
+        "peak": float(worst[after].max()),
+        "recovered_after_s": float(t_end[over[-1]] + T - T_CHANGE) if over.size else 0.0,
+    }
 
 
 @cache
@@ -114,10 +142,17 @@ def _report(ratio: np.ndarray) -> str:
 @pytest.mark.parametrize("T", SAMPLE_TIMES.values(), ids=SAMPLE_TIMES.keys())
 @pytest.mark.parametrize("plant", PLANTS)
 def test_one_configuration_identifies_every_plant_within_the_bound(plant: str, T: float) -> None:
+    """Every state within its measured bound (tests/bounds.toml: noise-free and seeded, so a
+    margin of 1.5), and all within the documented 2 % of their range."""
     xs, errors, ident = _cached_run(plant, T)
     n = len(xs)
     assert not np.isnan(errors[1:]).any()
     ratio = rmse_over_range(xs, errors, n // 4)
+    tag = f"{plant}.{T * 1e3:g}ms"
+    bounds.check(
+        "identification_model_free",
+        {f"{tag}.{name}": float(v) for name, v in zip(STATE_NAMES, ratio, strict=True)},
+    )
     assert (ratio < BOUND).all(), f"{plant} at T = {T * 1e3:g} ms: {_report(ratio)}"
     assert ident.counters.trained == n - 1
     assert ident.counters.resets == [0] * N_STATES
@@ -125,22 +160,9 @@ def test_one_configuration_identifies_every_plant_within_the_bound(plant: str, T
 
 
 @pytest.mark.parametrize("T", SAMPLE_TIMES.values(), ids=SAMPLE_TIMES.keys())
-def test_identifier_recovers_within_one_second_after_a_parameter_change(T: float) -> None:
-    xs, errors, ident = identification_run(
-        PLANTS["default"], T, change=ParameterChange(T_CHANGE, PLANTS["heavy"])
-    )
-    t_end, ratio = sliding_window_ratio(xs, errors, T, RECOVERY_WINDOW)
-    over = ratio >= 1.0
-    pre = (t_end >= 5.0) & (t_end < T_CHANGE)
-    assert not over[pre].any(), "not identified before the change"
-    late = np.flatnonzero(over & (t_end >= T_CHANGE))
-    recovered_at = t_end[late[-1]] + T if late.size else T_CHANGE
-    assert recovered_at <= T_CHANGE + 1.0, f"back under the bound only at {recovered_at:.3f} s"
-    # the change really happened, and the identifier followed it without a guard reset
-    assert ident.counters.resets == [0] * N_STATES
-    heavy_x, _, _ = _cached_run("heavy", T)
-    k = round(15.0 / T)
-    assert abs(xs[k, 3] - heavy_x[k, 3]) < abs(xs[k, 3] - _cached_run("default", T)[0][k, 3])
+def test_identifier_recovers_from_a_parameter_change_within_the_measured_time(T: float) -> None:
+    figures = recovery_figures(T)
+    bounds.check("identification_recovery", {f"{T * 1e3:g}ms.{k}": v for k, v in figures.items()})
 
 
 def test_ekf_r_one_identifies_currents_far_better_than_r_1e4() -> None:
@@ -151,4 +173,7 @@ def test_ekf_r_one_identifies_currents_far_better_than_r_1e4() -> None:
     start = len(xs) // 4
     rmse1 = np.sqrt(np.mean(e1[start:, CURRENTS] ** 2, axis=0))
     rmse4 = np.sqrt(np.mean(e4[start:, CURRENTS] ** 2, axis=0))
-    assert (rmse4 > 5.0 * rmse1).all(), (rmse1, rmse4)
+    ratio = rmse4 / rmse1
+    bounds.check(
+        "ekf_measurement_noise", {"i1.r1e4_over_r1": ratio[0], "i2.r1e4_over_r1": ratio[1]}
+    )

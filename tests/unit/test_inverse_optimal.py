@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import bounds
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains
 from hd2ctl.control.inverse_optimal import (
     InverseOptimalController,
@@ -23,7 +24,7 @@ from hd2ctl.control.inverse_optimal import (
 )
 from hd2ctl.control.kinematic import KinematicTracker
 from hd2ctl.experiments.closed_loop import Scenario, simulate
-from hd2ctl.experiments.metrics import identification_range, identification_rmse, tracking_rmse
+from hd2ctl.experiments.metrics import identification_rmse, tracking_rmse
 from hd2ctl.experiments.scenarios import paper_scenarios
 from hd2ctl.identification.rhonn import IdentifiedModel
 from hd2ctl.robot.plant import PlantParams
@@ -216,6 +217,7 @@ def test_inverse_optimal_controller_is_stateless_so_reset_changes_nothing() -> N
 # --- the paper's simulation scenario -----------------------------------------------------
 HEAVY = replace(PlantParams(), m=40.0, I=2.56, I_w=0.016)
 MOTOR = replace(PlantParams(), R_a=1.2, L_a=2.5e-3, k_t=1.3, k_b=1.3, d=1.6)
+PLANTS = {"default": PlantParams(), "heavy": HEAVY, "motor": MOTOR}
 
 
 def _simulation(plant: PlantParams) -> Scenario:
@@ -223,35 +225,39 @@ def _simulation(plant: PlantParams) -> Scenario:
     return sc
 
 
-def _check_simulation(plant: PlantParams, factor: float) -> None:
+def _check_simulation(plant_name: str) -> None:
+    """Tracking per axis and identification per state within tests/bounds.toml's bounds (the
+    figures measured on this scenario, noise-free and deterministic: a margin of 1.5)."""
+    plant = PLANTS[plant_name]
     sc = _simulation(plant)
     assert sc.plant == plant and sc.T == 1e-3 and sc.duration == 20.0 and sc.transient == 2.0
     tr = simulate(sc)
-    track = tracking_rmse(tr, sc.transient)
-    assert track["x"] < factor * 1e-3, track
-    assert track["y"] < factor * 1e-3, track
-    assert track["theta"] < factor * 5e-3, track
-    ident = identification_rmse(tr, sc.transient)
-    rng = identification_range(tr, sc.transient)
-    for name, rmse in ident.items():
-        assert rmse < factor * 0.02 * rng[name], (name, rmse, rng[name])
     assert np.isfinite(tr.u).all() and np.abs(tr.u).max() <= sc.settings.u_limit
+    track = tracking_rmse(tr, sc.transient)
+    ident = identification_rmse(tr, sc.transient)
+    bounds.check(
+        "inverse_optimal_simulation",
+        {
+            **{f"{plant_name}.track.{axis}": track[axis] for axis in ("x", "y", "theta")},
+            **{f"{plant_name}.ident.{name}": rmse for name, rmse in ident.items()},
+        },
+    )
 
 
 @pytest.mark.slow
-def test_inverse_optimal_simulation_scenario_tracks_within_1_mm_and_identifies_within_2_pct() -> (
+def test_inverse_optimal_simulation_scenario_tracks_and_identifies_within_the_measured_bounds() -> (
     None
 ):
-    _check_simulation(PlantParams(), 1.0)
+    _check_simulation("default")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("plant", [HEAVY, MOTOR], ids=["heavy", "motor"])
-def test_inverse_optimal_simulation_on_a_different_plant_tracks_within_3x_the_bounds(
-    plant: PlantParams,
+@pytest.mark.parametrize("plant", ["heavy", "motor"])
+def test_inverse_optimal_simulation_on_a_different_plant_tracks_within_the_measured_bounds(
+    plant: str,
 ) -> None:
     """The same TUNED settings, told only (r, R) and T, on a plant they were not tuned on."""
-    _check_simulation(plant, 3.0)
+    _check_simulation(plant)
 
 
 @settings(max_examples=25, deadline=None)

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import bounds
 from hd2ctl.control.gains import KinematicGains
 from hd2ctl.control.kinematic import KinematicTracker, pose_error, wrap_angle
 from hd2ctl.control.reference import ReferenceRobot, unicycle_step
@@ -122,5 +123,4 @@ def test_kinematic_law_on_an_ideal_unicycle_converges_to_the_reference() -> None
         x[0], x[1], x[2] = unicycle_step(x[0], x[1], x[2], v_c, w_c, T)
         rr.advance(T)
     e = pose_error(x, rr.reference())
-    assert max(abs(e[0]), abs(e[1])) < 1e-5
-    assert abs(e[2]) < 1e-4
+    bounds.check("kinematic_unicycle", {"e_xy": max(abs(e[0]), abs(e[1])), "e_theta": abs(e[2])})
