@@ -31,6 +31,8 @@ from typing import Any
 import httpx
 import websockets
 
+import bounds
+import retries
 from hd2ctl.runtime.recorder import list_recordings, read_events, read_ticks
 from support import ROOT, free_port, serve_argv
 
@@ -404,11 +406,9 @@ class FrameStream:
 
 # --- one case: its checks, its record --------------------------------------------------------
 # Tracking bounds asserted on the emulator (RMSE of the frames' e_track over a run, after the
-# first second). Measured first on the 2-core VM: 1-4 mm and 1-18 mrad with up to 50 % loss
-# or 20 ms delay; the bounds leave room for a loaded machine.
-RMSE_XY_BOUND = 0.02  # m
-RMSE_THETA_BOUND = 0.05  # rad
-STALL_S = 0.05  # a tick this late after the one before: the control process was not running
+# first second), per case and window, in tests/bounds.toml's [faults_tracking]: 3x the worst
+# of three runs on the 2-core VM (tests/bench/measure_bounds.py --only faults_tracking).
+STALL_S = retries.STALL_S  # a tick this late after the one before: the process was not running
 
 
 class Case:
@@ -498,15 +498,19 @@ class Case:
         )
 
     def check_tracking(self, figures: dict[str, Any], label: str = "tracking") -> None:
-        ok = (
-            figures["rmse_x"] is not None
-            and figures["rmse_x"] < RMSE_XY_BOUND
-            and figures["rmse_y"] < RMSE_XY_BOUND
-            and figures["rmse_theta"] < RMSE_THETA_BOUND
-        )
+        """RMSE x, y, theta under the case's bounds (tests/bounds.toml [faults_tracking],
+        figures ``<case>.<label>.x|y|theta``); the bounds go into the record, so the report
+        prints the bounds the suite asserted."""
+        names = {"x": "rmse_x", "y": "rmse_y", "theta": "rmse_theta"}
+        values = {f"{self.result['case']}.{label}.{a}": figures[k] for a, k in names.items()}
+        bad = bounds.failures("faults_tracking", values)
         self.result.setdefault("tracking_asserted", []).append(label)
+        self.result.setdefault("bounds", {})[label] = {
+            a: None if bounds.measuring() else bounds.bound("faults_tracking", f)
+            for a, f in zip(names, values, strict=True)
+        }
         self.check(
-            f"{label}_bounded", ok, {k: figures[k] for k in ("rmse_x", "rmse_y", "rmse_theta")}
+            f"{label}_bounded", not bad, {k: figures[k] for k in ("rmse_x", "rmse_y", "rmse_theta")}
         )
 
     def finish(self) -> None:
@@ -524,10 +528,7 @@ def stall_before_fault(run: RunData) -> float | None:
     idx = next((i for i, f in enumerate(run.ticks) if f["state"] == "FAULT"), None)
     if idx is None or idx == 0:
         return None
-    t_fault = run.ticks[idx]["t"]
-    gaps = [b["t"] - a["t"] for a, b in pairwise(run.ticks[: idx + 1]) if b["t"] >= t_fault - 0.15]
-    worst = max(gaps, default=0.0)
-    return worst if worst >= STALL_S else None
+    return retries.stall_before([f["t"] for f in run.ticks[: idx + 1]], run.ticks[idx]["t"])
 
 
 def reference(svc: Svc, ref: dict[str, Any]) -> None:
@@ -557,20 +558,24 @@ def run_attempts(
     case: Case,
     attempt: Callable[[], tuple[RunData, dict[str, Any]]],
     *,
-    tries: int = 3,
     accept: Accept | None = None,
 ) -> tuple[RunData, dict[str, Any]]:
-    """Run ``attempt`` (one run) until it counts, at most ``tries`` times; every attempt is in
-    the record. By default a run counts unless it faulted right after a stall of the control
-    process (stall_before_fault: the VM took the CPU, not the fault under test)."""
-    for i in range(tries):
+    """Run ``attempt`` (one run); run it once more only if it does not count AND a VM stall
+    faulted it (stall_before_fault: the control process did not run for STALL_S or more
+    right before the fault, the machine's doing, not the fault under test). The retry is
+    counted (tests/retries.py: the session's summary lists it, a second one fails the test)
+    and every attempt is in the record. By default a run counts unless it faulted; a case
+    about a fault passes ``accept`` (e.g. :func:`expect_fault`)."""
+    for n in (1, 2):
         run, extra = attempt()
         stall = stall_before_fault(run)
         case.result["attempts"].append(
-            {"n": i + 1, "faults": run.fault_reasons(), "stall_before_fault_s": stall}
+            {"n": n, "faults": run.fault_reasons(), "stall_before_fault_s": stall}
         )
-        if accept(run, extra) if accept is not None else stall is None:
+        counts = accept(run, extra) if accept is not None else not faulted(run)
+        if counts or stall is None:
             return run, extra
+        retries.allow_one(f"{case['case']}: faulted after a {stall * 1e3:.0f} ms stall")
     return run, extra
 
 

@@ -78,7 +78,10 @@ def _robot(r: dict[str, Any]) -> str:
         )
     if "robot_after" in r:
         a = r["robot_after"]
-        return f"u = {a['u_applied']}, stopped: {a['motors_stopped']}"
+        return (
+            f"at 0 V {_ms(r.get('robot_at_0_V_after_s'))} after the kill, u = {a['u_applied']}, "
+            f"watchdog tripped: {a['watchdog_tripped']}"
+        )
     if "robot" in r and "rejected_growth" in r["robot"]:
         rb = r["robot"]
         return f"never moved; rejected {rb['rejected_growth']}"

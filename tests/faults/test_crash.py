@@ -28,6 +28,7 @@ from faultrig import (
     kill_group,
     reference,
     service,
+    stall_before_fault,
     start_emulator,
     start_running,
     start_service,
@@ -37,6 +38,7 @@ from faultrig import (
     wait_until,
 )
 
+import retries
 from hd2ctl.runtime.recorder import list_recordings, read_ticks
 
 pytestmark = pytest.mark.integration
@@ -53,17 +55,22 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _running_start(svc: Svc, tries: int = 3) -> str:
-    """Start a run and make sure it is RUNNING 1.5 s later (a starved VM can fault a run on a
-    stall of the control process before the fault under test; then reset and start again)."""
-    for _ in range(tries):
+def _running_start(svc: Svc) -> str:
+    """Start a run and make sure it is RUNNING 1.5 s later. A run that a VM stall faulted
+    before the fault under test (stall_before_fault on its recording) is started once more,
+    counted (tests/retries.py); any other early fault fails the test."""
+    while True:
         to_idle(svc)
         rid = start_running(svc)
         reference(svc, REF)
         time.sleep(1.5)
-        if svc.status()["state"] == "RUNNING":
+        st = svc.status()
+        if st["state"] == "RUNNING":
             return rid
-    raise AssertionError(f"no run stayed RUNNING for 1.5 s: {svc.status()}")
+        stall = stall_before_fault(RunData.read(stop_run(svc, rid)))
+        if stall is None:
+            raise AssertionError(f"the run did not stay RUNNING for 1.5 s: {st}")
+        retries.allow_one(f"{st['reason']} after a {stall * 1e3:.0f} ms stall, before the case")
 
 
 def _wait_trip(emu: Emu, t_from: float, timeout: float = 1.0) -> dict[str, Any] | None:
@@ -176,7 +183,8 @@ def test_the_service_killed_mid_run_leaves_a_readable_recording_and_a_stopped_ro
                 time.sleep(1.5)
                 t_kill = emu.control({"cmd": "ping"})["t"]
                 os.killpg(svc.proc.pid, signal.SIGKILL)
-                last_seen = stream.frames[-1]["k"]
+                last_frame = stream.frames[-1]
+                last_seen = last_frame["k"]
             svc.proc.wait()
             trip = _wait_trip(emu, t_kill)
             wait_until(lambda: not _alive(control_pid), 5)
@@ -187,7 +195,18 @@ def test_the_service_killed_mid_run_leaves_a_readable_recording_and_a_stopped_ro
         # commands still in flight when the signal landed
         case["last_command_after_kill_s"] = trip["firmware"]["last_command_t_s"] - t_kill
     case["last_frame_seen"] = last_seen
-    case["did"] = "killed while RUNNING (both processes at once: no zero-volt command sent)"
+    fw = trip["firmware"] if trip is not None else {}
+    after = case.result.get("last_command_after_kill_s")
+    case["did"] = (
+        f"killed in {last_frame['state']} commanding u = {last_frame['u']} V (the last frame "
+        f"seen); the last command reached the robot "
+        + (
+            "?"
+            if after is None
+            else f"{abs(after) * 1e3:.0f} ms {'after' if after >= 0 else 'before'} the kill"
+        )
+        + f", applied u = {fw.get('u_applied')} V when its watchdog tripped"
+    )
     case.check_robot_stopped_within_watchdog(trip, WATCHDOG)
     path = svc.record_dir / f"{rid}.mcap"
     listed = {r.id: r for r in list_recordings(svc.record_dir)}
@@ -210,45 +229,80 @@ def test_the_service_killed_mid_run_leaves_a_readable_recording_and_a_stopped_ro
     case.finish()
 
 
+LONG_WATCHDOG = 5.0  # s: longer than the case, so only the service's own 0 V can stop the robot
+
+
 def test_the_api_process_killed_alone_stops_the_control_process_and_the_motors(
     tmp_path: Path,
 ) -> None:
     case = Case(
         "api_sigkill",
         "crash",
-        "the API process (hd2ctl serve) SIGKILLed alone, its control process left running",
+        "the API process (hd2ctl serve) SIGKILLed alone, its control process left running; "
+        f"the robot's watchdog {LONG_WATCHDOG:g} s",
+        watchdog_s=LONG_WATCHDOG,
     )
-    with emulator("--key", KEY, "--watchdog", str(WATCHDOG)) as emu:
-        svc = start_service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", env={"HD2CTL_KEY": KEY})
+    env = {"HD2CTL_KEY": KEY, "HD2CTL_ROBOT_WATCHDOG": str(LONG_WATCHDOG)}
+    with emulator("--key", KEY, "--watchdog", str(LONG_WATCHDOG)) as emu:
+        svc = start_service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", env=env)
         control_pid = svc.status()["control_pid"]
         try:
             rid = _running_start(svc)
+            driven = emu.status()["firmware"]["u_applied"]
+            t_kill = emu.control({"cmd": "ping"})["t"]
             os.kill(svc.proc.pid, signal.SIGKILL)
-            t_kill = time.monotonic()
+            t_kill_mono = time.monotonic()
             svc.proc.wait()
             try:
                 wait_until(lambda: not _alive(control_pid), 3)
-                case["control_process_exit_s"] = round(time.monotonic() - t_kill, 3)
+                case["control_process_exit_s"] = round(time.monotonic() - t_kill_mono, 3)
             except AssertionError:
                 case["control_process_exit_s"] = None
-            time.sleep(0.3)
+            polls = []
+            while True:  # the robot until 1.5 s after the kill, on its own clock
+                st = emu.status()
+                polls.append((st["t"], st["firmware"]["u_applied"]))
+                if st["t"] >= t_kill + 1.5:
+                    break
+                time.sleep(0.01)
             robot = emu.status()
         finally:
             if _alive(control_pid):
                 os.kill(control_pid, signal.SIGKILL)
             kill_group(svc.proc)
-    case["did"] = "the control process saw its parent gone, sent zero volts and stopped"
-    case["robot_after"] = {k: robot[k] for k in ("motors_stopped", "watchdog_tripped")}
-    case["robot_after"]["u_applied"] = robot["firmware"]["u_applied"]
+    fw = robot["firmware"]
+    zero_at = next((t for t, u in polls if u == [0.0, 0.0]), None)
+    stayed = zero_at is not None and all(u == [0.0, 0.0] for t, u in polls if t >= zero_at)
+    case["robot_driven_at_kill_u"] = driven
+    case["robot_at_0_V_after_s"] = None if zero_at is None else round(zero_at - t_kill, 3)
+    case["robot_after"] = {
+        "u_applied": fw["u_applied"],
+        "watchdog_tripped": robot["watchdog_tripped"],
+        "last_command_after_kill_s": (
+            None if fw["last_command_t_s"] is None else round(fw["last_command_t_s"] - t_kill, 3)
+        ),
+    }
+    case["did"] = (
+        f"the control process stopped by itself {case['control_process_exit_s']} s after the "
+        f"API process died; the robot, driven at u = {driven} V, at 0 V "
+        f"{case['robot_at_0_V_after_s']} s after the kill, its {LONG_WATCHDOG:g} s watchdog "
+        + ("tripped" if robot["watchdog_tripped"] else "not tripped")
+    )
     case.check(
         "control_process_stopped_by_itself",
         case["control_process_exit_s"] is not None,
         case["control_process_exit_s"],
     )
+    # 0 V from the service's own zero-volt commands (runtime/service.py, _shutdown): the
+    # robot's watchdog is far longer than the case, so it cannot be what stopped the motors
     case.check(
-        "motors_at_zero_volts",
-        robot["firmware"]["u_applied"] == [0.0, 0.0] and robot["motors_stopped"],
-        case["robot_after"],
+        "motors_at_zero_volts_by_the_services_command",
+        driven != [0.0, 0.0]
+        and stayed
+        and case["robot_at_0_V_after_s"] < LONG_WATCHDOG / 2
+        and not robot["watchdog_tripped"]
+        and (case["robot_after"]["last_command_after_kill_s"] or -1.0) > 0.0,
+        {"at_0_V_after_s": case["robot_at_0_V_after_s"], "stayed": stayed, **case["robot_after"]},
     )
     run = RunData.read(svc.record_dir / f"{rid}.mcap")
     case.run_figures(run)

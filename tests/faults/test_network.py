@@ -73,16 +73,10 @@ def test_the_loop_keeps_tracking_through_loss_bursts_duplicates_and_reordering(
     rig: Rig, name: str, injected: str, fields: dict[str, float]
 ) -> None:
     case = Case(name, "network", injected, direction="both", **fields)
-    # An attempt that faulted is run again (at most 3 in all, each in the record): none of
-    # these impairments can silence the link for 0.1 s (20 % loss: 0.2^33), but a stall of
-    # the shared VM in the emulator's process can (CI saw link LOST at 5 % loss once). A
-    # fault the impairment causes faults every attempt and fails the case.
-    run, extra = impaired_run(
-        rig,
-        case,
-        lambda emu: emu.impair("both", **fields),
-        accept=lambda run, extra: not faulted(run),
-    )
+    # None of these impairments can silence the link for 0.1 s (20 % loss: 0.2^33). A run
+    # that faulted right after a measured stall of the control process (the VM's) is run
+    # once more, counted (faultrig.run_attempts); any other fault fails the case.
+    run, extra = impaired_run(rig, case, lambda emu: emu.impair("both", **fields))
     case.result.update(extra)
     case.run_figures(run)
     case.check("ran_through_without_fault", not faulted(run), run.states())

@@ -12,9 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 import websockets
 
+import bounds
 from support import Emulator, Service, emulator, service, start_running
 
 pytestmark = pytest.mark.integration
@@ -80,43 +82,63 @@ def test_reference_change_is_applied_and_the_robot_follows(rig: tuple[Emulator, 
     assert all(f["ref"][3] == pytest.approx(0.3, abs=1e-6) for f in tail)
     travelled = ((x1[0] - x0[0]) ** 2 + (x1[1] - x0[1]) ** 2) ** 0.5
     assert 0.6 < travelled < 1.1, travelled  # ~3 s at 0.3 m/s after a 0.3 s ramp
-    # the emulator adds sensor noise, PWM steps and its own clock; a loaded 2-core CI machine
-    # adds missed deadlines: centimetres, not the simulation's micrometres (docs/results.md)
-    worst = max(max(abs(f["e_track"][0]), abs(f["e_track"][1])) for f in tail)
-    assert worst < 0.05, f"tracking error {worst} m"
+    # the emulator adds sensor noise, PWM steps and its own clock: millimetres, not the
+    # simulation's micrometres (docs/results.md); bounds at 3x the worst of three runs
+    e = np.array([f["e_track"] for f in tail])
+    rmse = np.sqrt((e**2).mean(axis=0))
+    bounds.check(
+        "service_reference_follows",
+        {f"rmse.{a}": float(v) for a, v in zip(("x", "y", "theta"), rmse, strict=True)},
+    )
 
 
-def test_estop_gives_zero_volts_within_one_tick(rig: tuple[Emulator, Service]) -> None:
+def test_estop_gives_zero_volts_in_the_tick_that_takes_it_within_the_measured_latency(
+    rig: tuple[Emulator, Service],
+) -> None:
     emu, svc = rig
     reset_to_idle(svc)
     with svc.client() as c:
         start_running(c)
         c.put("/api/reference", json={"mode": "constant", "v": 0.3, "omega": 0.3})
         time.sleep(1.0)
+        timing: dict[str, float] = {}
 
-        async def stream_and_stop() -> list[dict[str, Any]]:
+        def estop() -> httpx.Response:
+            timing["sent"] = time.monotonic()
+            r = c.post("/api/estop")
+            timing["answered"] = time.monotonic()
+            return r
+
+        async def stream_and_stop() -> tuple[list[dict[str, Any]], httpx.Response]:
             out: list[dict[str, Any]] = []
             async with websockets.connect(
                 svc.url.replace("http", "ws") + "/ws/telemetry?rate=0"
             ) as ws:
                 await ws.recv()
                 loop = asyncio.get_running_loop()
-                stop = loop.run_in_executor(None, lambda: c.post("/api/estop"))
+                stop = loop.run_in_executor(None, estop)
                 t_end = time.monotonic() + 1.0
                 while time.monotonic() < t_end:
                     out.extend(json.loads(await ws.recv())["frames"])
-                assert (await stop).status_code == 200
-            return out
+                return out, await stop
 
-        got = asyncio.run(stream_and_stop())
+        got, reply = asyncio.run(stream_and_stop())
+        assert reply.status_code == 200, reply.text
         assert c.get("/api/status").json()["state"] == "STOPPED_BY_ESTOP"
         # latched: start is refused until a reset
         assert c.post("/api/run", json={"action": "start"}).status_code == 409
     first = next(i for i, f in enumerate(got) if f["state"] == "STOPPED_BY_ESTOP")
-    assert any(f["u"] != [0.0, 0.0] for f in got[:first]), "the robot was not driven before"
+    assert got[first - 1]["u"] != [0.0, 0.0], "the robot was not driven before"
     assert all(f["u"] == [0.0, 0.0] for f in got[first:]), "non-zero volts after the e-stop"
-    ticks = [f["k"] for f in got[first:]]
+    ticks = [f["k"] for f in got[first - 1 :]]
     assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), "frames were skipped"
+    # the reply is the status the loop published when it applied the e-stop: the zero-volt
+    # command went out in that very tick (the flag is taken first thing in a tick)
+    assert reply.json()["ticks"] == got[first]["k"], (reply.json()["ticks"], got[first]["k"])
+    # and that tick came within the request's round trip (HTTP, the control process's
+    # socket, the wait for the next tick, the answer back), which bounds the latency from
+    # the request to the zero-volt command
+    bounds.check("estop_latency", {"round_trip_s": timing["answered"] - timing["sent"]})
     st = emu.control({"cmd": "status"})["status"]
     assert st["estop_latched"] is True
     assert st["motors_stopped"] is True
@@ -291,8 +313,10 @@ def test_random_json_never_reaches_the_loop(rig: tuple[Emulator, Service]) -> No
         ]
     )
     bodies = st.dictionaries(keys, json_values, max_size=4) | json_values
+    accepted = []
     with svc.client() as c:
-        events_before = len(c.get("/api/events", params={"limit": 500}).json())
+        time.sleep(0.3)  # a snapshot newer than every event so far
+        t_before = c.get("/api/status").json()["uptime_s"]
 
         @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
         @given(path=st.sampled_from(["/api/reference", "/api/gains"]), body=bodies)
@@ -302,11 +326,19 @@ def test_random_json_never_reaches_the_loop(rig: tuple[Emulator, Service]) -> No
             assert r.status_code in (200, 422), r.text
             if r.status_code == 422:
                 assert c.get(path).json() == before
+            else:
+                accepted.append(path)
 
         fuzz()
-        # every accepted body is an applied event; nothing else reached the loop
+        # every accepted body is one applied event of its kind; nothing else reached the loop
+        # (the API process holds the newest 100 events of the 10 Hz snapshot)
         assert c.get("/api/status").status_code == 200
-        assert len(c.get("/api/events", params={"limit": 500}).json()) >= events_before
+        kinds = {"/api/reference": "reference", "/api/gains": "gains"}
+        want = [kinds[p] for p in accepted][-100:]
+        time.sleep(0.3)
+        new = [e["kind"] for e in c.get("/api/events", params={"limit": 500}).json()
+               if e["t"] > t_before]  # fmt: skip
+        assert new == want, (len(new), len(want), new[:5], want[:5])
 
 
 def test_status_loop_link_and_metrics_have_the_documented_shape(
