@@ -215,4 +215,11 @@ def test_reproduce_with_a_different_plant_keeps_the_laptop_settings(tmp_path: Pa
         tmp_path, plant=heavy, only=["realtime_2"], figures=False, jobs=1, progress=None
     )
     assert record["plant"]["m"] == 40.0
-    assert record["scenarios"]["realtime_2"]["identification_range"]["x"] > 0
+    # the figures are those of the heavy plant: the same scenario run here on it gives them
+    # exactly (one seed)
+    got = record["scenarios"]["realtime_2"]
+    (heavy_sc,) = select_scenarios(heavy, 0, ["realtime_2"])
+    (run,) = run_scenarios([heavy_sc], jobs=1, progress=None)
+    want = scenario_summary(run.scenario, run.trace, 1.0)
+    for key in ("tracking_rmse", "identification_rmse", "identification_range"):
+        assert got[key] == want[key], key

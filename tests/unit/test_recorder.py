@@ -472,18 +472,43 @@ def test_queue_overflow_is_counted_not_raised_and_never_blocks(tmp_path: Path) -
     assert rec.stats().dropped == 997
 
 
-def test_default_settings_keep_up_at_3ms(tmp_path: Path) -> None:
+PERIOD_S = PERIOD_NS * 1e-9
+
+
+def test_default_settings_keep_up_at_3ms_for_two_seconds(tmp_path: Path) -> None:
+    """Real time at 3 ms for 2 s (667 ticks): the writer (polling every 10 ms) stays within a
+    few ticks of the loop. Measured on the 2-core VM: queue_max 5-8. The bound, 100 ticks
+    (0.3 s behind), is about keeping up, not timing: a writer that cannot keep up falls
+    behind by a fixed share of every tick, e.g. one sleeping 10 ms a message reaches ~470."""
     rec = Recorder(tmp_path)
     info = rec.start_run(CONFIG, t_ns=T0)
+    n = round(2.0 / PERIOD_S)
     start = time.perf_counter()
-    for i in range(333):  # one second of ticks at 3 ms
-        while time.perf_counter() < start + i * 0.003:
+    for i in range(n):
+        while time.perf_counter() < start + i * PERIOD_S:
             time.sleep(0.0005)
         assert rec.write_tick(T0 + i * PERIOD_NS, frame(i))
     stats = rec.stats()
     rec.stop_run()
-    assert stats.dropped == 0 and stats.queue_max < 1000  # 3 s behind at most, even when busy
-    assert read_ticks(info.path).recovered == 333
+    assert stats.dropped == 0 and stats.queue_max < 100, stats
+    assert read_ticks(info.path).recovered == n
+
+
+def test_the_writer_takes_a_fraction_of_the_period_per_message(tmp_path: Path) -> None:
+    """3000 frames queued at once, then stop_run (which drains the queue and finishes the
+    file): the writer's time per message, everything included, against the 3 ms period.
+    Measured on the 2-core VM: 115-160 us (4-5 % of the period); the bound is a third of the
+    period, so that the writer keeps up with room to spare."""
+    frames = [frame(i) for i in range(3000)]
+    rec = Recorder(tmp_path)
+    info = rec.start_run(CONFIG, t_ns=T0)
+    t0 = time.perf_counter()
+    for i, f in enumerate(frames):
+        assert rec.write_tick(T0 + i * PERIOD_NS, f)
+    rec.stop_run()
+    per_message = (time.perf_counter() - t0) / len(frames)
+    assert per_message < PERIOD_S / 3, f"{per_message * 1e6:.0f} us per message"
+    assert read_ticks(info.path).recovered == len(frames)
 
 
 # --- values ----------------------------------------------------------------------------------

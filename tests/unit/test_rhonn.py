@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,6 +211,37 @@ def test_default_structure_couplings_are_the_declared_ones_and_scale_with_t() ->
         default_structure(GEOMETRY, 0.0)
     with pytest.raises(ValueError, match="sample time"):
         default_structure(GEOMETRY, float("nan"))
+
+
+METHOD_MD = Path(__file__).resolve().parents[2] / "docs" / "method.md"
+
+
+def _documented_structure(T_label: str) -> str:
+    """The describe() block docs/method.md §2.2 pastes for ``T_label`` ("1 ms", "3 ms")."""
+    text = METHOD_MD.read_text(encoding="utf-8")
+    section = text.split("### 2.2 Structure (table 1)", 1)[1]
+    block = section.split(f"T = {T_label}:\n```\n", 1)[1].split("```", 1)[0]
+    return block.rstrip("\n")
+
+
+@pytest.mark.parametrize(("T", "label"), [(1e-3, "1 ms"), (3e-3, "3 ms")])
+def test_default_structure_is_the_documented_table_1(T: float, label: str) -> None:
+    """Every neuron's terms and fixed weights as docs/method.md §2.2 lists them: the v1 neuron's
+    S(v1) S(v2) term, the speed neurons' 50 T on their current, the current neurons' 1000 T
+    on their voltage (§2.3), not derived from the structure under test."""
+    assert default_structure(GEOMETRY, T).describe() == _documented_structure(label)
+
+
+@pytest.mark.parametrize("T", [1e-3, 3e-3])
+def test_fixed_input_weights_are_50_T_and_1000_T(T: float) -> None:
+    """docs/method.md §2.3: i_j -> v_j is 50 T, u_j -> i_j is 1000 T (a class bound, not the
+    plant's gain)."""
+    ident = RhonnIdentifier(default_structure(GEOMETRY, T))
+    ident.observe(np.array([0.0, 0.0, 0.3, 1.0, 2.0, 3.0, 4.0]))
+    m = ident.model()
+    assert (m.G_x[3, 5], m.G_x[4, 6]) == (50.0 * T, 50.0 * T)
+    assert (m.G_u[5, 0], m.G_u[6, 1]) == (1000.0 * T, 1000.0 * T)
+    assert (m.G_x[3, 3], m.G_x[4, 4]) == (1.0, 1.0)  # the speed persists
 
 
 def test_default_structure_describe_lists_every_neuron() -> None:

@@ -3,6 +3,7 @@ anti-windup, bumpless switch-in."""
 
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
@@ -134,7 +135,14 @@ def test_super_twisting_switch_in_beyond_the_clamp_is_the_nearest_command() -> N
 
 
 def test_super_twisting_needs_no_model() -> None:
-    """The baseline is model-free: it is built from the geometry and T alone."""
+    """The baseline is model-free: built from the geometry and T alone (no model argument),
+    its command is eq. 20 on the measured speeds, with the default gains."""
+    params = inspect.signature(SuperTwistingController).parameters
+    assert not any("model" in name for name in params), list(params)
     c = SuperTwistingController(GEOMETRY, T)
     assert c.name == "super_twisting"
-    assert math.isfinite(float(c.update(_meas(0.0, 0.0), REF).u[0]))
+    k1, k2 = SuperTwistingGains().k1, SuperTwistingGains().k2
+    # at rest under a reference asking 2 rad/s: s = (-2, -2), u = -k1 sqrt(2) sign(-2) + 0
+    u = c.update(_meas(0.0, 0.0), REF).u
+    np.testing.assert_allclose(u, [k1 * math.sqrt(2.0)] * 2, rtol=1e-14)
+    np.testing.assert_allclose(c.nu, [T * k2] * 2, rtol=1e-14)  # eq. 21: nu - T k2 sign(s)
