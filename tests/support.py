@@ -14,11 +14,21 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import httpx
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def missing(what: str, install: str) -> NoReturn:
+    """A tool a test needs is absent: skip on a developer's machine, fail under CI=true (the
+    CI machine must install everything its tests need: a skip there would hide a test)."""
+    message = f"{what} is absent: {install}"
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"{message} (CI=true: a missing tool fails, it is not skipped)")
+    pytest.skip(message)
 
 
 def free_port() -> int:

@@ -21,7 +21,7 @@ import httpx
 import pytest
 from browser_helpers import CHROMIUM, CHROMIUM_ARGS, TOKEN, Dashboard, open_dashboard, reset_robot
 
-from support import Service, free_port, service
+from support import Service, free_port, missing, service
 
 
 class _Starting:
@@ -120,7 +120,7 @@ def api(dash_service: Service) -> Iterator[httpx.Client]:
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
     if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium chromium-driver")
+        missing(str(CHROMIUM), "apt-get install -y chromium chromium-driver")
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:

@@ -11,6 +11,7 @@ from typing import Any
 import httpx
 import pytest
 from browser_helpers import (
+    CHROMIUM,
     SCREENSHOTS,
     TOKEN,
     VIEWPORT,
@@ -352,8 +353,7 @@ def test_recordings_offer_the_latest_run_as_mcap_and_csv(
         time.sleep(0.5)
         c.post("/api/run", json={"action": "stop"}, headers=headers)
         listed = c.get("/api/recordings").json()
-    if not listed:
-        pytest.skip("the service lists no recordings (recorder not installed in this tree)")
+    assert listed, "the service started with recording on lists no recording after a run"
     dash = open_page(secured_service.url)
     page = dash.page
     dash.wait_for("() => !document.querySelector('#dl-csv').hidden")
@@ -368,11 +368,18 @@ def test_recordings_offer_the_latest_run_as_mcap_and_csv(
 
 # --- responsiveness --------------------------------------------------------------------------
 @pytest.fixture(scope="module", autouse=True)
-def filling_dashboard(browser: Any, dash_service: Service) -> Iterator[Dashboard]:
+def filling_dashboard(
+    request: pytest.FixtureRequest, dash_service: Service
+) -> Iterator[Dashboard | None]:
     """A dashboard opened when this module starts, paused on a 30 s window: it fills its store
     while the other tests run (it only ingests; paused charts are not drawn), so the redraw
-    benchmark at the end starts with full windows instead of waiting 30 s."""
-    dash = open_dashboard(browser, dash_service.url)
+    benchmark at the end starts with full windows instead of waiting 30 s. Without Chromium
+    it opens nothing (the tests that need the browser skip, or fail under CI=true, through
+    the browser fixture; a test that needs only the API still runs)."""
+    if not CHROMIUM.exists():
+        yield None
+        return
+    dash = open_dashboard(request.getfixturevalue("browser"), dash_service.url)
     dash.page.select_option("#window-select", "30")
     dash.page.click("#btn-pause")
     yield dash
@@ -399,9 +406,10 @@ def _line(name: str, s: dict[str, Any]) -> str:
 
 
 def test_redraw_script_time_with_30_s_windows_on_every_chart(
-    filling_dashboard: Dashboard, api: httpx.Client
+    browser: Any, filling_dashboard: Dashboard | None, api: httpx.Client
 ) -> None:
     """Median script time of one animation frame's redraw under 16 ms (figures printed)."""
+    assert filling_dashboard is not None  # opened whenever the browser fixture gave one
     dash = filling_dashboard
     page = dash.page
     api.put("/api/reference", json={"mode": "profile", "profile": "figure_eight"})

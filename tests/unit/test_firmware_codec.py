@@ -42,6 +42,7 @@ from hd2ctl.link.protocol import (
     make_hello_ack,
     make_telemetry,
 )
+from support import missing
 
 ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "deploy" / "firmware" / "hd2"
@@ -479,7 +480,7 @@ def sketch_sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if gcc is None:
         pytest.fail("gcc is needed to check the firmware codec (apt-get install gcc)")
     if gxx is None:  # the sketch run is extra coverage; the codec checks above need only gcc
-        pytest.skip("g++ is needed to run hd2.ino on the simulated board (apt-get install g++)")
+        missing("g++ (to run hd2.ino on the simulated board)", "apt-get install g++")
     work = tmp_path_factory.mktemp("sketch")
     for name, text in _SIM_HEADERS.items():
         (work / name).write_text(text)
