@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
             )
 
     bad = 0
-    rows = [("group", "figure", "bound", "measured", "ratio", "set from", "runs", "test")]
+    rows = [("group", "figure", "bound", "measured", "ratio", "set from", "runs (min-max)",
+             "test")]  # fmt: skip
     for g in groups:
         kind = data[g].get("kind", "max")
         for fig in [k for k in data[g] if not key_is_setting(k)] + sorted(
@@ -171,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append((
                 g, fig, _num(b) if b is not None else "-", _num(m) + flag,
                 f"{ratio:.2f}", _num(set_from) if set_from is not None else "-",
-                str(len(vals)), tests_of.get((g, fig), ""),
+                f"{len(vals)} ({_num(min(vals))}-{_num(max(vals))})" if len(vals) > 1 else "1",
+                tests_of.get((g, fig), ""),
             ))  # fmt: skip
             if args.write and float(data[g].get("margin", 0)) > 0 and math.isfinite(m):
                 margin, floor = float(data[g]["margin"]), float(data[g].get("floor", 0.0))

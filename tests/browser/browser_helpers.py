@@ -13,6 +13,7 @@ from typing import Any
 import httpx
 from websockets.sync.client import connect
 
+import retries
 from support import ROOT, start_running
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -95,12 +96,16 @@ def _fault_reason(c: httpx.Client) -> str:
     return str(faults[-1]) if faults else "?"
 
 
+# what a starved machine does to a run (the control process not scheduled): the only faults
+# a browser test may retry on, once
+STALL_FAULTS = ("link LOST", "deadline-miss storm")
+
+
 def run_until_moving(
     c: httpx.Client,
     base_url: str,
     start: Any = None,
     headers: dict[str, str] | None = None,
-    attempts: int = 3,
     measure: Any = None,
 ) -> Any:
     """Start the robot (``start()``, else POST start) until frames show it driven, then run
@@ -108,11 +113,11 @@ def run_until_moving(
 
     On a starved machine the service may FAULT after a start (link LOST, or a deadline-miss
     storm): that is the service protecting the robot, not what these tests check, so the robot
-    is reset and started again, up to ``attempts`` times; ``measure`` raises
-    :class:`RunInterruptedError` when the robot faulted while it measured. Each retry is
-    printed with the fault's reason.
+    is reset and started again ONCE, counted (tests/retries.py: listed in the session's
+    summary, a second retry fails the test); ``measure`` raises :class:`RunInterruptedError`
+    when the robot faulted while it measured. A fault for any other reason fails at once.
     """
-    for _ in range(attempts):
+    while True:
         if start is None:
             run_robot(c, headers)
         else:
@@ -123,9 +128,11 @@ def run_until_moving(
                 raise RunInterruptedError("FAULT right after the start")
             return measure() if measure is not None else None
         except RunInterruptedError as exc:
-            print(f"\nrun_until_moving: {exc} ({_fault_reason(c)}); reset, start again")
+            reason = _fault_reason(c)
+            if not any(s in reason for s in STALL_FAULTS):
+                raise AssertionError(f"{exc}: {reason}") from exc
+            retries.allow_one(f"{exc} ({reason})")
             c.post("/api/estop/reset", headers=headers)
-    raise AssertionError(f"the robot faulted on each of {attempts} starts")
 
 
 # Chromium logs every HTTP error response of a fetch as a console error ("Failed to load

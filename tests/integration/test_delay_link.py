@@ -106,6 +106,7 @@ def _run_21ms(tmp_path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], flo
 
 
 def _check_21ms(frames: list[dict[str, Any]], link: dict[str, Any], t_start: float) -> None:
+    assert all(f["state"] == "RUNNING" for f in frames), "the run left RUNNING"
     # the tracking error proper (reference vs robot at one instant), from 3 s on in both runs
     live = true_tracking_rmse(frames, t_start + 3.0, link["one_way_s"])
     delays = [f["delay_ticks"] for f in frames[-500:]]
@@ -128,8 +129,6 @@ def _check_21ms(frames: list[dict[str, Any]], link: dict[str, Any], t_start: flo
         f"live {live}, in-process {twin}, ratio {ratio}, one-way {link['one_way_s']}, "
         f"delay ticks {np.median(delays)}"
     )
-    assert all(f["state"] == "RUNNING" for f in frames), "the run left RUNNING"
-    assert 7 <= np.median(delays) <= 10  # 21 ms / 3 ms, plus the hold to the sample and phase
     axes = ("x", "y", "theta")
     bounds.check(
         "delay_link_21ms",
@@ -140,6 +139,7 @@ def _check_21ms(frames: list[dict[str, Any]], link: dict[str, Any], t_start: flo
             **{f"live_over_in_process.{a}": float(v) for a, v in zip(axes, ratio, strict=True)},
         },
     )
+    assert 7 <= np.median(delays) <= 10  # 21 ms / 3 ms, plus the hold to the sample and phase
 
 
 def test_after_a_delay_step_to_30_ms_l_settles_and_tracking_holds_within_the_measured_bounds(
@@ -172,22 +172,19 @@ def _run_step(tmp_path: Path) -> tuple[list[dict[str, Any]], float]:
 
 
 def _check_step(frames: list[dict[str, Any]], t_step: float) -> None:
+    assert all(f["state"] == "RUNNING" for f in frames)
     before = [f["delay_ticks"] for f in frames if f["t"] < t_step - 0.1]
     after = [(f["t"] - t_step, f["delay_ticks"]) for f in frames if f["t"] >= t_step]
-    assert max(before) <= 2
     settled = next(t for t, d in after if d >= 10)
     late = {d for t, d in after if t > settled + 0.2}
-    assert late <= {10, 11, 12, 13}, late  # 30 ms / 3 ms, plus the hold and phase; no flapping
-    assert len(late) <= 2
-    # tracking stays bounded through the step (the bound: 5 cm, 0.1 rad on the samples)
+    # tracking stays bounded through the step, on the samples
     e = np.array([f["e_track"] for f in frames if f["t"] >= t_step])
+    worst = np.abs(e).max(axis=0)
     print(  # the figures, for the record (pytest -s)
         f"l {max(before)} -> {sorted(late)} ticks, settled {settled:.3f} s after the step; "
-        f"max |e| after it: x {np.abs(e[:, 0]).max() * 1e3:.1f} mm, "
-        f"y {np.abs(e[:, 1]).max() * 1e3:.1f} mm, theta {np.abs(e[:, 2]).max() * 1e3:.1f} mrad"
+        f"max |e| after it: x {worst[0] * 1e3:.1f} mm, y {worst[1] * 1e3:.1f} mm, "
+        f"theta {worst[2] * 1e3:.1f} mrad"
     )
-    assert all(f["state"] == "RUNNING" for f in frames)
-    worst = np.abs(e).max(axis=0)
     bounds.check(
         "delay_link_step",
         {
@@ -195,6 +192,9 @@ def _check_step(frames: list[dict[str, Any]], t_step: float) -> None:
             **{f"max_e.{a}": float(v) for a, v in zip(("x", "y", "theta"), worst, strict=True)},
         },
     )
+    assert max(before) <= 2
+    assert late <= {10, 11, 12, 13}, late  # 30 ms / 3 ms, plus the hold and phase; no flapping
+    assert len(late) <= 2
 
 
 def test_sweep_at_21_ms_in_process_stays_within_the_measured_bounds() -> None:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+import bounds
 from hd2ctl.link.monitor import LinkState, MonitorConfig
 from hd2ctl.link.protocol import (
     HEADER_SIZE,
@@ -186,12 +187,18 @@ async def test_monitor_measures_the_configured_delay_and_loss_in_each_direction(
         f"{seen.ticks} ticks, {seen.fresh} fresh; emulator {status['timing']}"
     )
     assert snap.one_way_s is not None and snap.down_loss is not None and snap.up_loss is not None
-    assert snap.one_way_s == pytest.approx(0.020, rel=0.10)
-    assert abs(snap.down_loss - 0.05) <= 0.01
+    assert abs(snap.down_loss - 0.05) <= 0.01  # the channels' Bernoulli 5 %, ~3300 draws
     assert abs(snap.up_loss - 0.05) <= 0.01
-    # The monitor counts what the channels really dropped (not just something near 5 %).
-    assert abs(snap.down_loss - real_down) <= 0.003
-    assert abs(snap.up_loss - real_up) <= 0.003
+    # the monitor's one-way delay against the emulator's 20 ms, and the loss it counts
+    # against what the channels really dropped (not just something near 5 %)
+    bounds.check(
+        "link_monitor_accuracy",
+        {
+            "one_way_error_s": abs(snap.one_way_s - 0.020),
+            "down_loss_error": abs(snap.down_loss - real_down),
+            "up_loss_error": abs(snap.up_loss - real_up),
+        },
+    )
     assert snap.drops_total == 0
     assert seen.ticks > 3000
 
