@@ -1,0 +1,210 @@
+"""Mutation testing of the core with mutmut (docs/testing.md has the last campaign's results).
+
+    python tests/mutation/run.py                     # the whole campaign, nice 19, ~30 min
+    python tests/mutation/run.py --only hd2ctl.runtime.loop --max-children 1
+    python tests/mutation/run.py --report-only DIR   # re-read a campaign kept with --keep DIR
+
+What is mutated: identification/, control/, link/protocol.py, robot/firmware.py,
+runtime/loop.py and the supervisor (runtime/safety.py, and the guards of runtime/service.py:
+the per-tick safety checks, the loss guard, the reset-storm counter, FAULT, e-stop, the start
+refusal and the shutdown's zero volts). What kills a mutant: the fast unit tests of those
+modules (TESTS below, without the `slow` ones); mutmut runs, for each mutant, only the tests
+that call the mutated function (its stats run records which).
+
+mutmut (3.x) wants the code under ``src/``: the campaign runs in a scratch copy of the work
+tree (tracked and untracked-but-not-ignored files) with ``service/`` moved to ``src/``, so
+nothing in the work tree is touched. Decorated functions are not mutated by mutmut (its
+trampoline would replace the decorated object): that leaves out the two numba kernels
+(identification/ekf.py ``ekf_update``, rhonn.py ``_evaluate``) and the properties; the
+kernels are pinned by hand-computed unit tests instead (tests/unit/test_ekf.py,
+test_rhonn.py) and listed in docs/testing.md.
+
+The score is killed / (mutants - the ones tests/mutation/equivalent.txt explains as
+equivalent); a mutant no test reaches counts as surviving. Prints the score per module, every
+survivor (its diff from ``mutmut show``), the wall time and the machine's load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+EQUIVALENT = Path(__file__).resolve().parent / "equivalent.txt"
+MUTMUT = [sys.executable, "-m", "mutmut"]
+
+MODULES = (
+    "src/hd2ctl/identification/*",
+    "src/hd2ctl/control/*",
+    "src/hd2ctl/link/protocol.py",
+    "src/hd2ctl/robot/firmware.py",
+    "src/hd2ctl/runtime/loop.py",
+    "src/hd2ctl/runtime/safety.py",
+    "src/hd2ctl/runtime/service.py",
+)
+# the guard code of runtime/service.py: its other methods (frames, snapshots, gains, the
+# thread) are not the supervisor's and are not run
+SERVICE_GUARDS = (
+    "_safety_checks",
+    "_heavy_loss",
+    "_count_identifier_resets",
+    "_fault",
+    "_apply_estop",
+    "_run_action",
+    "_shutdown",
+)
+PATTERNS = (
+    "hd2ctl.identification.*",
+    "hd2ctl.control.*",
+    "hd2ctl.link.protocol.*",
+    "hd2ctl.robot.firmware.*",
+    "hd2ctl.runtime.loop.*",
+    "hd2ctl.runtime.safety.*",
+    *(f"hd2ctl.runtime.service.xǁControlServiceǁ{g}__mutmut_*" for g in SERVICE_GUARDS),
+)
+TESTS = (
+    "tests/unit/test_ekf.py",
+    "tests/unit/test_rhonn.py",
+    "tests/unit/test_engine.py",
+    "tests/unit/test_kinematic.py",
+    "tests/unit/test_inverse_optimal.py",
+    "tests/unit/test_super_twisting.py",
+    "tests/unit/test_gains.py",
+    "tests/unit/test_reference.py",
+    "tests/unit/test_protocol.py",
+    "tests/unit/test_protocol_fuzz.py",
+    "tests/unit/test_firmware_behaviour.py",
+    "tests/unit/test_fixed_period_loop.py",
+    "tests/unit/test_supervisor.py",
+)
+
+
+def _scratch_copy(dest: Path) -> None:
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+        cwd=ROOT, check=True, capture_output=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for rel in filter(None, files):
+        src = ROOT / rel
+        if src.is_file():
+            target = dest / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, target)
+    (dest / "service").rename(dest / "src")
+    lines = ["[mutmut]", "source_paths=src", "only_mutate="]
+    lines += [f"    {m}" for m in MODULES]
+    lines += ["pytest_add_cli_args_test_selection="]
+    lines += [f"    {t}" for t in TESTS]
+    lines += ["pytest_add_cli_args=", "    -p", "    no:cacheprovider", "    -m", "    not slow"]
+    lines += ["    --hypothesis-profile=mutation", ""]
+    (dest / "setup.cfg").write_text("\n".join(lines), encoding="utf-8")
+
+
+def _equivalent() -> dict[str, str]:
+    out = {}
+    for line in EQUIVALENT.read_text(encoding="utf-8").splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, _, why = line.partition(" ")
+            out[name] = why.strip()
+    return out
+
+
+def _module(name: str) -> str:
+    return name.split(".x", 1)[0].rsplit(".", 1)[0] if ".xǁ" in name else name.split(".x_")[0]
+
+
+def report(work: Path, patterns: tuple[str, ...]) -> int:
+    import fnmatch
+
+    res = subprocess.run(
+        [*MUTMUT, "results", "--all", "true"], cwd=work, capture_output=True, text=True
+    )
+    status: dict[str, str] = {}
+    for line in res.stdout.splitlines():
+        m = re.match(r"\s*(\S+): (.+)$", line)
+        if m and any(fnmatch.fnmatch(m.group(1), p) for p in patterns):
+            status[m.group(1)] = m.group(2).strip()
+    equivalent = _equivalent()
+    per: dict[str, Counter[str]] = defaultdict(Counter)
+    survivors = []
+    for name, st in sorted(status.items()):
+        kind = "killed" if st in ("killed", "timeout") else st
+        if kind != "killed" and name in equivalent:
+            kind = "equivalent"
+        per[_module(name)][kind] += 1
+        if kind not in ("killed", "equivalent"):
+            survivors.append((name, st))
+    total = Counter[str]()
+    print(f"{'module':<36} {'mutants':>7} {'killed':>7} {'equiv.':>7} {'other':>7} {'score':>7}")
+    for mod, c in sorted(per.items()):
+        total.update(c)
+        n = sum(c.values())
+        other = n - c["killed"] - c["equivalent"]
+        score = c["killed"] / (n - c["equivalent"]) if n > c["equivalent"] else 1.0
+        print(f"{mod:<36} {n:>7} {c['killed']:>7} {c['equivalent']:>7} {other:>7} {score:>7.1%}")
+    n = sum(total.values())
+    score = total["killed"] / (n - total["equivalent"]) if n > total["equivalent"] else 1.0
+    print(f"{'all':<36} {n:>7} {total['killed']:>7} {total['equivalent']:>7} "
+          f"{n - total['killed'] - total['equivalent']:>7} {score:>7.1%}")  # fmt: skip
+    print(f"\nstatuses: {dict(sum(per.values(), Counter()))}")
+    print(f"\n{len(survivors)} not killed and not explained as equivalent:")
+    for name, st in survivors:
+        diff = subprocess.run(
+            [*MUTMUT, "show", name], cwd=work, capture_output=True, text=True
+        ).stdout
+        changed = [
+            ln for ln in diff.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
+        ]
+        print(f"  {name} [{st}]: " + " | ".join(s.strip() for s in changed))
+    return 0 if score >= 0.9 else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--only", action="append", default=[], help="a module, e.g. hd2ctl.runtime.loop"
+    )
+    ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--keep", type=Path, help="run in (and keep) this directory")
+    ap.add_argument("--report-only", type=Path, help="only report a kept campaign")
+    args = ap.parse_args(argv)
+    patterns = tuple(f"{m}.*" for m in args.only) or PATTERNS
+    if args.report_only:
+        return report(args.report_only, patterns)
+    work = args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))
+    if work.exists() and any(work.iterdir()):
+        print(f"{work} is not empty", file=sys.stderr)
+        return 2
+    work.mkdir(parents=True, exist_ok=True)
+    _scratch_copy(work)
+    load0 = os.getloadavg()
+    t0 = time.monotonic()
+    run = subprocess.run(
+        ["nice", "-n", "19", *MUTMUT, "run", "--max-children", str(args.max_children), *patterns],
+        cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    wall = time.monotonic() - t0
+    load1 = os.getloadavg()
+    if run.returncode != 0:
+        print(run.stderr[-3000:], file=sys.stderr)
+    code = report(work, patterns)
+    print(
+        f"\nmutmut run: {wall / 60:.1f} min wall at nice 19 with {args.max_children} children on "
+        f"{os.cpu_count()} cores; load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/"
+        f"{load0[2]:.1f} before, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} after; in {work}"
+    )
+    if args.keep is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return code if run.returncode == 0 else run.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
