@@ -120,6 +120,25 @@ def test_status_reports_the_last_command_time_and_the_boundary_where_the_watchdo
     assert fw.status().tripped_at_t_s == st.tripped_at_t_s  # stays at the trip, not each tick
 
 
+def test_the_watchdog_trips_after_its_time_not_at_it() -> None:
+    """Silence of exactly the watchdog time is not yet too long (the firmware compares
+    ``now - last > watchdog``): a command taken at a boundary, with a watchdog of a whole
+    number of periods, keeps the motors driven over the interval that starts that time later
+    and stops them from the next boundary on (fw.status() is the interval just started)."""
+    fw = _fw(watchdog_s=0.099)  # 33 periods of 3 ms
+    _tick(fw)
+    t_cmd = fw.next_sample_us
+    fw.receive(_cmd(1), t_cmd)  # taken at the boundary itself
+    while fw.next_sample_us <= t_cmd + 99_000:  # up to the boundary at silence == watchdog
+        _tick(fw)
+        assert not fw.status().watchdog_tripped, fw.next_sample_us - t_cmd
+    assert fw.status().u_applied[0] > 0.0
+    _tick(fw)  # silence == watchdog + T
+    st = fw.status()
+    assert st.watchdog_tripped and tuple(st.u_applied) == (0.0, 0.0)
+    assert st.tripped_at_t_s == pytest.approx((t_cmd + 102_000) * 1e-6)
+
+
 def test_tripped_watchdog_is_not_cleared_by_a_stale_command_only_by_a_fresh_one() -> None:
     fw = _fw(watchdog_s=0.01)
     fw.receive(_cmd(5), 0)
