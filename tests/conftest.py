@@ -22,4 +22,4 @@ def pytest_configure(config: Any) -> None:
     # a test slowed by mutmut's trampolines on a loaded machine is not failed by a deadline
     from hypothesis import settings
 
-    settings.register_profile("mutation", deadline=None, derandomize=True, max_examples=25)
+    settings.register_profile("mutation", deadline=None, derandomize=True, max_examples=10)

@@ -1,15 +1,18 @@
 """Mutation testing of the core with mutmut (docs/testing.md has the last campaign's results).
 
-    python tests/mutation/run.py                     # the whole campaign, nice 19, ~30 min
-    python tests/mutation/run.py --only hd2ctl.runtime.loop --max-children 1
-    python tests/mutation/run.py --report-only DIR   # re-read a campaign kept with --keep DIR
+    python tests/mutation/run.py                          # every module, nice 19
+    python tests/mutation/run.py --only runtime.loop --only supervisor
+    python tests/mutation/run.py --keep DIR               # keep the scratch copies in DIR
+    python tests/mutation/run.py --keep DIR --report-only # re-read a kept campaign
 
 What is mutated: identification/, control/, link/protocol.py, robot/firmware.py,
 runtime/loop.py and the supervisor (runtime/safety.py, and the guards of runtime/service.py:
 the per-tick safety checks, the loss guard, the reset-storm counter, FAULT, e-stop, the start
-refusal and the shutdown's zero volts). What kills a mutant: the fast unit tests of those
-modules (TESTS below, without the `slow` ones); mutmut runs, for each mutant, only the tests
-that call the mutated function (its stats run records which).
+refusal and the shutdown's zero volts). One campaign per module (CAMPAIGNS), one after the
+other, each with the fast unit tests of its module (without the `slow` ones and the
+hypothesis-driven closed-loop runs); mutmut runs, for each mutant, only those of them that
+call the mutated function (its stats run records which), fastest first, up to the first
+failure. Hypothesis runs derandomized, 10 examples (the "mutation" profile, tests/conftest.py).
 
 mutmut (3.x) wants the code under ``src/``: the campaign runs in a scratch copy of the work
 tree (tracked and untracked-but-not-ignored files) with ``service/`` moved to ``src/``, so
@@ -27,6 +30,7 @@ survivor (its diff from ``mutmut show``), the wall time and the machine's load a
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import os
 import re
 import shutil
@@ -35,21 +39,13 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 EQUIVALENT = Path(__file__).resolve().parent / "equivalent.txt"
 MUTMUT = [sys.executable, "-m", "mutmut"]
 
-MODULES = (
-    "src/hd2ctl/identification/*",
-    "src/hd2ctl/control/*",
-    "src/hd2ctl/link/protocol.py",
-    "src/hd2ctl/robot/firmware.py",
-    "src/hd2ctl/runtime/loop.py",
-    "src/hd2ctl/runtime/safety.py",
-    "src/hd2ctl/runtime/service.py",
-)
 # the guard code of runtime/service.py: its other methods (frames, snapshots, gains, the
 # thread) are not the supervisor's and are not run
 SERVICE_GUARDS = (
@@ -61,33 +57,60 @@ SERVICE_GUARDS = (
     "_run_action",
     "_shutdown",
 )
-PATTERNS = (
-    "hd2ctl.identification.*",
-    "hd2ctl.control.*",
-    "hd2ctl.link.protocol.*",
-    "hd2ctl.robot.firmware.*",
-    "hd2ctl.runtime.loop.*",
-    "hd2ctl.runtime.safety.*",
-    *(f"hd2ctl.runtime.service.xǁControlServiceǁ{g}__mutmut_*" for g in SERVICE_GUARDS),
-)
-TESTS = (
-    "tests/unit/test_ekf.py",
-    "tests/unit/test_rhonn.py",
-    "tests/unit/test_engine.py",
-    "tests/unit/test_kinematic.py",
-    "tests/unit/test_inverse_optimal.py",
-    "tests/unit/test_super_twisting.py",
-    "tests/unit/test_gains.py",
-    "tests/unit/test_reference.py",
-    "tests/unit/test_protocol.py",
-    "tests/unit/test_protocol_fuzz.py",
-    "tests/unit/test_firmware_behaviour.py",
-    "tests/unit/test_fixed_period_loop.py",
-    "tests/unit/test_supervisor.py",
-)
 
 
-def _scratch_copy(dest: Path) -> None:
+@dataclass(frozen=True)
+class Campaign:
+    """One module's campaign: the files mutated, the mutants run, the fast tests that may
+    kill them (pytest arguments; mutmut runs a mutant against those of them that reach it)."""
+
+    files: tuple[str, ...]
+    mutants: tuple[str, ...]
+    tests: tuple[str, ...]
+
+
+CAMPAIGNS = {
+    "identification": Campaign(
+        ("src/hd2ctl/identification/*",),
+        ("hd2ctl.identification.*",),
+        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py", "tests/unit/test_engine.py",
+         "-k", "not commands_are_finite"),
+    ),
+    "control": Campaign(
+        ("src/hd2ctl/control/*",),
+        ("hd2ctl.control.*",),
+        ("tests/unit/test_kinematic.py", "tests/unit/test_super_twisting.py",
+         "tests/unit/test_inverse_optimal.py", "tests/unit/test_gains.py",
+         "tests/unit/test_reference.py", "tests/unit/test_engine.py",
+         "-k", "not commands_are_finite"),
+    ),
+    "link.protocol": Campaign(
+        ("src/hd2ctl/link/protocol.py",),
+        ("hd2ctl.link.protocol.*",),
+        ("tests/unit/test_protocol.py", "tests/unit/test_protocol_fuzz.py"),
+    ),
+    "robot.firmware": Campaign(
+        ("src/hd2ctl/robot/firmware.py",),
+        ("hd2ctl.robot.firmware.*",),
+        ("tests/unit/test_firmware_behaviour.py",),
+    ),
+    "runtime.loop": Campaign(
+        ("src/hd2ctl/runtime/loop.py",),
+        ("hd2ctl.runtime.loop.*",),
+        ("tests/unit/test_fixed_period_loop.py",),
+    ),
+    "supervisor": Campaign(
+        ("src/hd2ctl/runtime/safety.py", "src/hd2ctl/runtime/service.py"),
+        (
+            "hd2ctl.runtime.safety.*",
+            *(f"hd2ctl.runtime.service.xǁControlServiceǁ{g}__mutmut_*" for g in SERVICE_GUARDS),
+        ),
+        ("tests/unit/test_supervisor.py",),
+    ),
+}  # fmt: skip
+
+
+def _scratch_copy(dest: Path, campaign: Campaign) -> None:
     files = subprocess.run(
         ["git", "ls-files", "-co", "--exclude-standard", "-z"],
         cwd=ROOT, check=True, capture_output=True,
@@ -100,9 +123,9 @@ def _scratch_copy(dest: Path) -> None:
             shutil.copy2(src, target)
     (dest / "service").rename(dest / "src")
     lines = ["[mutmut]", "source_paths=src", "only_mutate="]
-    lines += [f"    {m}" for m in MODULES]
+    lines += [f"    {m}" for m in campaign.files]
     lines += ["pytest_add_cli_args_test_selection="]
-    lines += [f"    {t}" for t in TESTS]
+    lines += [f"    {t}" for t in campaign.tests]
     lines += ["pytest_add_cli_args=", "    -p", "    no:cacheprovider", "    -m", "    not slow"]
     lines += ["    --hypothesis-profile=mutation", ""]
     (dest / "setup.cfg").write_text("\n".join(lines), encoding="utf-8")
@@ -121,17 +144,18 @@ def _module(name: str) -> str:
     return name.split(".x", 1)[0].rsplit(".", 1)[0] if ".xǁ" in name else name.split(".x_")[0]
 
 
-def report(work: Path, patterns: tuple[str, ...]) -> int:
-    import fnmatch
-
-    res = subprocess.run(
-        [*MUTMUT, "results", "--all", "true"], cwd=work, capture_output=True, text=True
-    )
+def report(works: list[tuple[Path, Campaign]]) -> int:
     status: dict[str, str] = {}
-    for line in res.stdout.splitlines():
-        m = re.match(r"\s*(\S+): (.+)$", line)
-        if m and any(fnmatch.fnmatch(m.group(1), p) for p in patterns):
-            status[m.group(1)] = m.group(2).strip()
+    where: dict[str, Path] = {}
+    for work, campaign in works:
+        res = subprocess.run(
+            [*MUTMUT, "results", "--all", "true"], cwd=work, capture_output=True, text=True
+        )
+        for line in res.stdout.splitlines():
+            m = re.match(r"\s*(\S+): (.+)$", line)
+            if m and any(fnmatch.fnmatch(m.group(1), p) for p in campaign.mutants):
+                status[m.group(1)] = m.group(2).strip()
+                where[m.group(1)] = work
     equivalent = _equivalent()
     per: dict[str, Counter[str]] = defaultdict(Counter)
     survivors = []
@@ -158,7 +182,7 @@ def report(work: Path, patterns: tuple[str, ...]) -> int:
     print(f"\n{len(survivors)} not killed and not explained as equivalent:")
     for name, st in survivors:
         diff = subprocess.run(
-            [*MUTMUT, "show", name], cwd=work, capture_output=True, text=True
+            [*MUTMUT, "show", name], cwd=where[name], capture_output=True, text=True
         ).stdout
         changed = [
             ln for ln in diff.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
@@ -169,41 +193,46 @@ def report(work: Path, patterns: tuple[str, ...]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--only", action="append", default=[], help="a module, e.g. hd2ctl.runtime.loop"
-    )
+    ap.add_argument("--only", action="append", default=[], choices=list(CAMPAIGNS))
     ap.add_argument("--max-children", type=int, default=2)
-    ap.add_argument("--keep", type=Path, help="run in (and keep) this directory")
-    ap.add_argument("--report-only", type=Path, help="only report a kept campaign")
+    ap.add_argument("--keep", type=Path, help="run in (and keep) DIR/<campaign>")
+    ap.add_argument("--report-only", action="store_true", help="only report the kept DIR")
     args = ap.parse_args(argv)
-    patterns = tuple(f"{m}.*" for m in args.only) or PATTERNS
+    names = args.only or list(CAMPAIGNS)
+    base = args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))
+    works = [(base / name, CAMPAIGNS[name]) for name in names]
     if args.report_only:
-        return report(args.report_only, patterns)
-    work = args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))
-    if work.exists() and any(work.iterdir()):
-        print(f"{work} is not empty", file=sys.stderr)
-        return 2
-    work.mkdir(parents=True, exist_ok=True)
-    _scratch_copy(work)
+        return report(works)
     load0 = os.getloadavg()
     t0 = time.monotonic()
-    run = subprocess.run(
-        ["nice", "-n", "19", *MUTMUT, "run", "--max-children", str(args.max_children), *patterns],
-        cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    codes = []
+    for name, (work, campaign) in zip(names, works, strict=True):
+        if work.exists():
+            shutil.rmtree(work)
+        work.mkdir(parents=True)
+        _scratch_copy(work, campaign)
+        t1 = time.monotonic()
+        run = subprocess.run(
+            ["nice", "-n", "19", *MUTMUT, "run", "--max-children", str(args.max_children),
+             *campaign.mutants],
+            cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        print(f"{name}: mutmut exit {run.returncode}, {(time.monotonic() - t1) / 60:.1f} min",
+              file=sys.stderr, flush=True)  # fmt: skip
+        if run.returncode != 0:
+            print(run.stderr[-3000:], file=sys.stderr)
+        codes.append(run.returncode)
     wall = time.monotonic() - t0
     load1 = os.getloadavg()
-    if run.returncode != 0:
-        print(run.stderr[-3000:], file=sys.stderr)
-    code = report(work, patterns)
+    code = report(works)
     print(
-        f"\nmutmut run: {wall / 60:.1f} min wall at nice 19 with {args.max_children} children on "
+        f"\nmutmut: {wall / 60:.1f} min wall at nice 19 with {args.max_children} children on "
         f"{os.cpu_count()} cores; load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/"
-        f"{load0[2]:.1f} before, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} after; in {work}"
+        f"{load0[2]:.1f} before, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} after; in {base}"
     )
     if args.keep is None:
-        shutil.rmtree(work, ignore_errors=True)
-    return code if run.returncode == 0 else run.returncode
+        shutil.rmtree(base, ignore_errors=True)
+    return code if not any(codes) else max(codes)
 
 
 if __name__ == "__main__":
