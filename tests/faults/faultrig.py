@@ -36,7 +36,11 @@ import retries
 from hd2ctl.runtime.recorder import list_recordings, read_events, read_ticks
 from support import ROOT, free_port, serve_argv
 
-RESULTS = ROOT / "artifacts" / "faults" / "results.jsonl"
+# every case appends its record here (tests/faults/make_report.py --run points it at a fresh
+# file, the one docs/reliability.md is made from)
+RESULTS = Path(
+    os.environ.get("HD2CTL_FAULTS_RESULTS", ROOT / "artifacts" / "faults" / "results.jsonl")
+)
 U_LIMIT = 24.0  # control.u_limit, the default (V)
 PERIOD = 0.003
 

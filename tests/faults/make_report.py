@@ -1,25 +1,36 @@
-"""Turn the fault suite's results (artifacts/faults/results.jsonl) into the tables of
-docs/reliability.md.
+"""Make the results section of docs/reliability.md from one fault-suite run.
 
-    python -m pytest tests/faults -q          # writes artifacts/faults/results.jsonl
-    python tests/faults/make_report.py        # rewrites the part of docs/reliability.md
-                                              # between the two "results" markers
+    python tests/faults/make_report.py --run     # runs tests/faults (~5 min) into a fresh
+                                                 # results file, commits it beside the doc
+                                                 # (docs/reliability-results.jsonl) and
+                                                 # rewrites the doc's results section from it
+    python tests/faults/make_report.py           # rewrites the section from that file
+    python tests/faults/make_report.py --check   # CI (tests/unit/test_reliability_report.py)
 
-The newest record of each case wins (the file is appended to by every run). ``--check``
-exits 1 when the document is not what the results give (nothing is written).
+The section is made from docs/reliability-results.jsonl, the records of one run (checked in:
+a CI run's own figures differ from run to run, so the doc is checked against the run it was
+made from, not re-made). It names the file's SHA-256, and prints the tracking bounds each case
+asserted, as the case recorded them. ``--check`` exits 1 when the section is not what the file
+gives (a number edited by hand, or the file changed without the doc), or when a bound recorded
+in the file is not the one tests/bounds.toml now sets (bounds moved without a new run), or
+when a record does not come from one run (cases of several runs mixed).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import re
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[2]
-RESULTS = ROOT / "artifacts" / "faults" / "results.jsonl"
+RESULTS = ROOT / "docs" / "reliability-results.jsonl"
 DOC = ROOT / "docs" / "reliability.md"
 BEGIN = "<!-- results:begin (tests/faults/make_report.py writes this part) -->"
 END = "<!-- results:end -->"
@@ -265,38 +276,104 @@ def _us(v: float | None) -> str:
     return "–" if v is None else f"{v * 1e6:.1f} us"
 
 
-def render(records: list[dict[str, Any]]) -> str:
+def bounds_table(records: list[dict[str, Any]]) -> list[str]:
+    """The tracking bounds each case asserted (tests/bounds.toml [faults_tracking], as the case
+    recorded them), mm and mrad."""
+    out = [
+        "",
+        "Tracking bounds asserted (RMSE x / y in mm, θ in mrad; tests/bounds.toml, 3x the worst "
+        "of three runs):",
+        "",
+        "| case | window | bound x / y / θ |",
+        "| --- | --- | --- |",
+    ]
+    for r in records:
+        for label, b in (r.get("bounds") or {}).items():
+            cells = " / ".join("–" if v is None else f"{v * 1e3:.2g}" for v in b.values())
+            out.append(f"| `{r['case']}` | {label} | {cells} |")
+    return out
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def render(records: list[dict[str, Any]], sha256: str) -> str:
     passed = sum(1 for r in records if r.get("passed"))
     newest = max((r.get("time", "") for r in records), default="")
     loads = [r["loadavg"][0] for r in records if "loadavg" in r]
     rt = {r.get("rt_priority") for r in records}
+    retried = [r["case"] for r in records if len(r.get("attempts") or []) > 1]
     head = [
-        f"{passed} of {len(records)} cases pass (newest result {newest}; 1-minute load average "
-        f"during the cases {min(loads):.1f} to {max(loads):.1f}; rig SCHED_FIFO priority "
-        f"{', '.join(str(p) for p in sorted(rt, key=str))}).",
+        f"<!-- made from docs/reliability-results.jsonl, sha256 {sha256} -->",
+        f"{passed} of {len(records)} cases pass in one run of the suite (newest result {newest}; "
+        f"1-minute load average during the cases {min(loads):.1f} to {max(loads):.1f}; rig "
+        f"SCHED_FIFO priority {', '.join(str(p) for p in sorted(rt, key=str))}; "
+        + (f"retried once after a VM stall: {', '.join(retried)})." if retried else "no retry)."),
         "",
     ]
-    return "\n".join([*head, *table(records), *details(records)])
+    return "\n".join([*head, *table(records), *bounds_table(records), *details(records)])
+
+
+def stale_bounds(records: list[dict[str, Any]]) -> list[str]:
+    """Bounds recorded in the results that tests/bounds.toml no longer sets."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import bounds
+
+    bad = []
+    for r in records:
+        for label, b in (r.get("bounds") or {}).items():
+            for axis, value in b.items():
+                name = f"{r['case']}.{label}.{axis}"
+                try:
+                    now: float | None = bounds.bound("faults_tracking", name)
+                except KeyError:
+                    now = None
+                if value != now:
+                    bad.append(f"{name}: {value} in the results, {now} in tests/bounds.toml")
+    return bad
+
+
+def run_suite(out: Path) -> int:
+    """tests/faults into a fresh results file ``out``; the pytest exit code."""
+    with tempfile.TemporaryDirectory() as tmp:
+        fresh = Path(tmp) / "results.jsonl"
+        env = {**os.environ, "HD2CTL_FAULTS_RESULTS": str(fresh)}
+        cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/faults"]
+        code = subprocess.run(cmd, cwd=ROOT, env=env).returncode
+        out.write_bytes(fresh.read_bytes())
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--doc", type=Path, default=DOC)
+    parser.add_argument("--run", action="store_true", help="run tests/faults into --results first")
     parser.add_argument("--check", action="store_true", help="only compare, exit 1 if stale")
     args = parser.parse_args(argv)
+    code = run_suite(args.results) if args.run else 0
     doc = args.doc.read_text(encoding="utf-8")
     if BEGIN not in doc or END not in doc:
         print(f"{args.doc}: the markers are missing:\n{BEGIN}\n{END}", file=sys.stderr)
         return 2
     before, rest = doc.split(BEGIN, 1)
     _, after = rest.split(END, 1)
-    new = f"{before}{BEGIN}\n{render(latest(args.results))}\n{END}{after}"
+    records = latest(args.results)
+    new = f"{before}{BEGIN}\n{render(records, digest(args.results))}\n{END}{after}"
     if args.check:
-        return 0 if new == doc else 1
+        problems = stale_bounds(records)
+        n_lines = sum(1 for ln in args.results.read_text().splitlines() if ln.strip())
+        if n_lines != len(records):
+            problems.append(f"{n_lines} records for {len(records)} cases: not one run")
+        if new != doc:
+            problems.append(f"{args.doc.name}: the results section is not what the file gives")
+        for p in problems:
+            print(p, file=sys.stderr)
+        return 1 if problems else 0
     args.doc.write_text(new, encoding="utf-8")
-    print(f"wrote {args.doc}")
-    return 0
+    print(f"wrote {args.doc} from {args.results}")
+    return code
 
 
 if __name__ == "__main__":

@@ -124,7 +124,7 @@ def run_one(m: Mutation) -> list[str]:
             [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf", *m.tests],
             cwd=work, env=env, capture_output=True, text=True,
         )  # fmt: skip
-        failed = re.findall(r"^FAILED (\S+)", proc.stdout, flags=re.M)
+        failed = re.findall(r"^FAILED (.+?)(?: - .*)?$", proc.stdout, flags=re.M)
         if proc.returncode != 0 and not failed:
             failed = [f"(pytest exit {proc.returncode}: {proc.stdout[-300:]!r})"]
         return failed
