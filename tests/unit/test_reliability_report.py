@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 from pathlib import Path
 from types import ModuleType
 
@@ -40,7 +41,12 @@ def test_the_check_fails_on_an_edited_number_and_on_a_moved_bound(tmp_path: Path
     doc = tmp_path / "reliability.md"
     doc.write_text((ROOT / "docs" / "reliability.md").read_text(encoding="utf-8"))
     assert report.main(["--check", "--doc", str(doc)]) == 0
-    doc.write_text(doc.read_text().replace(" of ", " of  ", 1))  # a hand edit in the section
+    text = doc.read_text()
+    head, section = text.split(report.BEGIN, 1)
+    edited = re.sub(r"(\d+) of (\d+) cases pass", r"\2 of \2 cases pass", section, count=1)
+    assert edited != section or "25 of 25" in section
+    doc.write_text(head + report.BEGIN + edited.replace("| 0.2 ms |", "| 0.1 ms |", 1))
+    # a figure of the section edited by hand
     assert report.main(["--check", "--doc", str(doc)]) == 1
     # a results file whose recorded bound is not tests/bounds.toml's
     lines = results.read_text(encoding="utf-8").splitlines()
