@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import pytest
 
-from hd2ctl.runtime.loop import FixedPeriodLoop
+from hd2ctl.runtime.loop import HISTOGRAM_EDGES, FixedPeriodLoop, LoopStats
 
 PERIOD = 0.005
 
@@ -67,3 +68,114 @@ def test_missed_in_last_counts_only_the_events_inside_the_window() -> None:
     assert loop.missed_in_last(10.0) == 4
     assert loop.missed_in_last(60.0) == 6
     assert loop.missed_in_last(0.05) == 0
+
+
+@pytest.mark.parametrize("period", [2e-4, 0.003, 1.0])
+def test_periods_from_0_2_ms_to_1_s_are_accepted(period: float) -> None:
+    assert FixedPeriodLoop(period).period == period
+
+
+@pytest.mark.parametrize("period", [1.9e-4, 1.0001, 0.0, -0.003, math.nan, math.inf])
+def test_a_period_outside_0_2_ms_to_1_s_is_refused_naming_it(period: float) -> None:
+    with pytest.raises(ValueError, match=r"period must be in \[0.2 ms, 1 s\], got"):
+        FixedPeriodLoop(period)
+
+
+def _ticks(loop: FixedPeriodLoop, n: int, work_s: float = 0.0) -> None:
+    async def main() -> None:
+        for _ in range(n):
+            await loop.wait()
+            loop.stage("read")
+            loop.split("identify", 1e-4, "control", 2e-4)
+            if work_s:
+                time.sleep(work_s)
+            loop.stage("write")
+            loop.end_tick()
+
+    asyncio.run(main())
+
+
+def test_a_fresh_loop_starts_at_its_first_wait_with_zero_counters() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    assert (loop.ticks, loop.late_ticks, loop.missed, loop.last_skipped) == (0, 0, 0, 0)
+    assert loop.last_lateness == 0.0 and loop.last_deadline == 0.0
+    before = time.perf_counter()
+    _ticks(loop, 1)
+    # started by the first wait: its deadline one period after that
+    assert before < loop.last_deadline - PERIOD < time.perf_counter()
+    assert loop.ticks == 1 and loop.last_lateness >= 0.0
+
+
+def test_start_at_a_given_time_and_shift_move_every_deadline() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    loop.start(100.0)
+    assert loop.last_deadline == 100.0 and loop.deadline == 100.0
+    loop.shift(0.002)
+    assert loop.last_deadline == pytest.approx(100.002)
+    loop.shift(-0.001)
+    assert loop.last_deadline == pytest.approx(100.001)
+    loop.start(50.0)  # start again: from that time, tick count back to 0
+    assert loop.last_deadline == 50.0
+
+
+def test_stats_count_ticks_late_ticks_and_the_stages_of_each_tick() -> None:
+    loop = FixedPeriodLoop(PERIOD, late_threshold=0.0)  # every tick counts as late
+    _ticks(loop, 20, work_s=0.001)
+    s = loop.stats()
+    assert (s.period_s, s.ticks, s.missed_deadlines) == (PERIOD, 20, loop.missed)
+    assert s.late_ticks == 20 and loop.late_ticks == 20
+    assert s.missed_fraction == loop.missed / (20 + loop.missed)
+    assert set(s.stages) == {"read", "identify", "control", "write", "publish"}
+    # the stages measured by the caller are taken as given; the others are timed
+    assert s.stages["identify"]["median"] == pytest.approx(1e-4, rel=0.07)
+    assert s.stages["control"]["p99"] == pytest.approx(2e-4, rel=0.07)
+    assert s.stages["write"]["median"] >= 0.001 * 0.9  # the 1 ms of work before it
+    assert s.stages["read"]["median"] < 0.001
+    assert s.stages["publish"] == {"median": 0.0, "p99": 0.0}  # never marked
+    assert 0.001 * 0.9 <= s.tick_duration_p99 < 0.5
+    assert 0.0 <= s.lateness_median <= s.lateness_p99 <= s.lateness_max
+    edges = [le for le, _ in s.histogram]
+    assert edges[-1] == math.inf and edges[:-1] == list(HISTOGRAM_EDGES)
+    counts = [c for _, c in s.histogram]
+    assert counts == sorted(counts) and counts[-1] == 20  # cumulative, every tick counted
+
+
+def test_the_default_late_threshold_is_a_tenth_of_the_period() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    assert loop._late == PERIOD / 10
+    assert FixedPeriodLoop(PERIOD, late_threshold=0.002)._late == 0.002
+
+
+def test_loop_stats_round_trip_through_their_dict() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    _ticks(loop, 5)
+    s = loop.stats()
+    d = s.as_dict()
+    assert d["lateness_s"] == {
+        "median": s.lateness_median,
+        "p99": s.lateness_p99,
+        "max": s.lateness_max,
+    }
+    assert d["lateness_histogram"][-1] == {"le": None, "count": 5}
+    assert LoopStats.from_dict(d, PERIOD) == s
+    empty = LoopStats.from_dict({}, 0.004)
+    assert (empty.period_s, empty.ticks, empty.missed_fraction, empty.histogram) == (
+        0.004,
+        0,
+        0.0,
+        (),
+    )
+
+
+def test_missed_in_last_counts_an_event_exactly_at_the_horizon() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    t = time.perf_counter() + 100.0  # in the future: never older than the horizon
+    loop._recent_missed.extend([t, t])
+    assert loop.missed_in_last(1.0) == 2
+
+
+def test_the_storm_window_keeps_the_last_1000_missed_deadlines() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    t = time.perf_counter()
+    loop._recent_missed.extend([t] * 1500)
+    assert len(loop._recent_missed) == 1000 and loop.missed_in_last(1e6) == 1000
