@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 
 from hd2ctl.config import ServiceConfig
@@ -215,3 +216,125 @@ def test_estop_is_taken_in_any_state_and_sets_the_link_latch() -> None:
     )
     svc._apply_estop("again", 3.0)
     assert len(svc.events) == 1  # latched: no second transition
+
+
+# --- what each transition says: its time, reason, event and log line ------------------------
+def test_the_machine_starts_idle_for_the_reason_started_and_estop_defaults_its_reason() -> None:
+    m = StateMachine()
+    assert m.reason == "started"
+    tr = m.estop(3.0)
+    assert tr is not None and (tr.t, tr.reason) == (3.0, "e-stop") and m.reason == "e-stop"
+
+
+def test_every_transition_carries_its_time_and_the_refusals_their_exact_reason() -> None:
+    m = StateMachine()
+    with pytest.raises(TransitionRefusedError) as refused:
+        m.start(0.0, link_ok=False)
+    assert str(refused.value) == "cannot start: the link to the robot is not OK"
+    assert m.start(1.0, link_ok=True).t == 1.0
+    with pytest.raises(TransitionRefusedError) as again:
+        m.start(1.5, link_ok=True)
+    assert str(again.value) == "cannot start from RUNNING: reset first"
+    fault = m.fault(2.0, "x")
+    assert fault is not None and fault.t == 2.0
+    reset = m.reset(3.0)
+    assert reset is not None and reset.t == 3.0 and reset.reason == "reset requested"
+    m.start(4.0, link_ok=True)
+    stop = m.stop(5.0)
+    assert stop is not None and stop.t == 5.0
+    estop = m.estop(6.0, "b")
+    assert estop is not None and estop.t == 6.0
+    assert [t.t for t in m.history] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+
+
+def _link_ok(svc: ControlService, now: float = 100.0) -> None:
+    """Feed the service's link monitor a clean second of telemetry: the link is OK."""
+    mon = svc.link.monitor
+    for k in range(400):
+        t = now + k * 0.003
+        mon.on_telemetry(t, seq=k, sample_time_s=k * 0.003, echo_sent_s=t - 0.001)
+        mon.update(t)
+    assert mon.state.name == "OK"
+    svc.counters.samples = 400
+    svc.engine.identifier.observe(np.array([1.0, 2.0, 0.5, 0.0, 0.0, 0.0, 0.0]))  # a sample in
+
+
+def test_a_fault_is_one_state_event_and_one_warning(caplog: pytest.LogCaptureFixture) -> None:
+    svc = _running()
+    with caplog.at_level("WARNING", logger="hd2ctl.runtime.service"):
+        svc._fault("numeric fault: x", 2.5)
+        svc._fault("numeric fault: y", 2.6)  # latched: nothing more
+    (ev,) = svc.events
+    assert (ev.t, ev.kind, ev.detail) == (
+        2.5,
+        "state",
+        {"from": State.RUNNING, "to": State.FAULT, "reason": "numeric fault: x"},
+    )
+    assert svc.machine.history[-1].t == 2.5
+    assert [r.getMessage() for r in caplog.records] == ["FAULT: numeric fault: x"]
+
+
+def test_estop_is_logged_with_its_reason_and_time(caplog: pytest.LogCaptureFixture) -> None:
+    svc = _running()
+    with caplog.at_level("WARNING", logger="hd2ctl.runtime.service"):
+        svc._apply_estop("button", 2.0)
+    assert [r.getMessage() for r in caplog.records] == ["E-STOP: button"]
+    assert (svc.machine.history[-1].t, svc.machine.reason) == (2.0, "button")
+
+
+def test_start_needs_a_link_that_is_not_lost_and_a_sample() -> None:
+    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc.counters.samples = 5  # samples, but the monitor still LOST
+    with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
+        svc._apply(RunAction("start"), 0.0)
+    _link_ok(svc)
+    svc.counters.samples = 0  # the monitor OK, but no sample taken in yet
+    with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
+        svc._apply(RunAction("start"), 0.0)
+    assert svc.events == []
+
+
+def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() -> None:
+    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    _link_ok(svc)
+    svc.reference.robot.reset(5.0, 6.0, 1.0)  # left elsewhere by a previous run
+    status = svc._apply(RunAction("start"), 1.0)
+    assert status["state"] == "RUNNING" and svc.machine.state is State.RUNNING
+    # the reference robot starts at the robot's pose (the model's state), at rest
+    ref = svc.reference.hold()
+    np.testing.assert_array_equal([ref.x_r, ref.y_r, ref.theta_r], svc.engine.model.model().x[:3])
+    assert (svc.reference.v, svc.reference.omega) == (0.0, 0.0)
+    svc._apply(RunAction("stop"), 2.0)
+    assert svc.machine.state is State.IDLE
+    svc._apply(RunAction("stop"), 2.5)  # not running: no transition, no event
+    svc._apply(RunAction("reset_identifier"), 3.0)
+    assert svc.counters.identifier_resets == 1
+    assert [(e.t, e.kind, e.detail) for e in svc.events] == [
+        (1.0, "state", {"from": State.IDLE, "to": State.RUNNING, "reason": "start requested"}),
+        (2.0, "state", {"from": State.RUNNING, "to": State.IDLE, "reason": "stop requested"}),
+        (3.0, "identifier_reset", {}),
+    ]
+    with pytest.raises(ValueError, match="unknown action 'launch'"):
+        svc._apply(RunAction("launch"), 4.0)
+
+
+def test_a_start_resets_every_controller_for_a_bumpless_switch_in() -> None:
+    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    _link_ok(svc)
+    st = svc.engine.controllers["super_twisting"]
+    st.nu[:] = 5.0  # an integrator left wound up by an earlier run
+    svc._apply(RunAction("start"), 1.0)
+    np.testing.assert_array_equal(st.nu, [0.0, 0.0])
+
+
+def test_the_reset_window_counts_each_new_reset_once_and_drops_them_after_the_window() -> None:
+    svc = _running(fault_on_link_lost=False)
+    counters = svc.engine.identifier.counters
+    assert svc._count_identifier_resets(0.0, 1.0) == 0
+    counters.resets[2] += 3
+    assert svc._count_identifier_resets(0.5, 1.0) == 3
+    assert svc._count_identifier_resets(0.6, 1.0) == 3  # no new one: still 3
+    assert svc._count_identifier_resets(1.5, 1.0) == 3  # exactly the window old: kept
+    assert svc._count_identifier_resets(1.51, 1.0) == 0  # older than the window: dropped
+    counters.resets[4] += 20_000  # more than the window holds: capped, not lost
+    assert svc._count_identifier_resets(2.0, 1.0) == 10_000
