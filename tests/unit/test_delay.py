@@ -28,8 +28,9 @@ def test_delay_estimate_follows_a_step_after_the_hold_and_not_before() -> None:
         if est.update(10) == 10 and changed_at is None:
             changed_at = k
     assert est.l == 10
-    # the median crosses after half the window, then the hold: about 17 + 33 updates
-    assert changed_at is not None and 30 <= changed_at <= 60
+    # the median of 33 crosses after 17 new values, then the hold of 33: the estimate moves at
+    # update index 48 (deterministic; it was bounded by 30..60 before issue 20)
+    assert changed_at == 48
     assert est.changes == 1
 
 
