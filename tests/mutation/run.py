@@ -141,7 +141,9 @@ def _equivalent() -> dict[str, str]:
 
 
 def _module(name: str) -> str:
-    return name.split(".x", 1)[0].rsplit(".", 1)[0] if ".xǁ" in name else name.split(".x_")[0]
+    """hd2ctl.runtime.loop.xǁFixedPeriodLoopǁwait__mutmut_3 -> hd2ctl.runtime.loop"""
+    m = re.match(r"(.*?)\.x(?:_|ǁ)", name)
+    return m.group(1) if m else name
 
 
 def report(works: list[tuple[Path, Campaign]]) -> int:

@@ -179,3 +179,56 @@ def test_the_storm_window_keeps_the_last_1000_missed_deadlines() -> None:
     t = time.perf_counter()
     loop._recent_missed.extend([t] * 1500)
     assert len(loop._recent_missed) == 1000 and loop.missed_in_last(1e6) == 1000
+
+
+def test_a_start_three_and_a_half_periods_ago_skips_three_periods_on_the_first_wait() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+
+    async def main() -> tuple[int, int, int]:
+        loop.start(time.perf_counter() - 3.5 * PERIOD)
+        await loop.wait()  # deadline 1 T after the start: 2.5 T late (plus the wait itself)
+        first = loop.last_skipped
+        loop.end_tick()
+        await loop.wait()
+        second = loop.last_skipped
+        loop.end_tick()
+        return first, second, loop.missed
+
+    first, second, missed = asyncio.run(main())
+    assert first == 2 and missed >= 2 and second in (0, missed - 2)  # the VM may stall too
+    s = loop.stats()
+    assert s.missed_deadlines == loop.missed and s.ticks == 2
+    assert s.missed_fraction == loop.missed / (2 + loop.missed) > 0.0
+
+
+def test_stats_of_a_loop_that_never_ran_are_zeros() -> None:
+    s = FixedPeriodLoop(PERIOD).stats()
+    assert (s.ticks, s.late_ticks, s.missed_deadlines, s.missed_fraction) == (0, 0, 0, 0.0)
+
+
+def test_lateness_quantiles_are_the_median_and_the_99th_percentile() -> None:
+    loop = FixedPeriodLoop(PERIOD)
+    for k in range(1, 1001):
+        loop._lateness.add(k * 1e-6)  # 1 us .. 1 ms
+    s = loop.stats()
+    assert s.lateness_median == pytest.approx(500e-6, rel=0.07)
+    assert s.lateness_p99 == pytest.approx(990e-6, rel=0.07)
+    assert s.lateness_max == pytest.approx(1e-3, rel=1e-9)
+
+
+def test_loop_stats_dict_has_the_documented_keys() -> None:
+    loop = FixedPeriodLoop(PERIOD, late_threshold=0.0)
+    _ticks(loop, 3)
+    d = loop.stats().as_dict()
+    assert set(d) == {
+        "period_s", "ticks", "late_ticks", "missed_deadlines", "missed_fraction", "lateness_s",
+        "lateness_histogram", "stages_s", "tick_duration_p99_s",
+    }  # fmt: skip
+    assert (d["period_s"], d["ticks"], d["late_ticks"]) == (PERIOD, 3, 3)
+    assert (d["missed_deadlines"], d["missed_fraction"]) == (
+        loop.missed,
+        loop.stats().missed_fraction,
+    )
+    back = LoopStats.from_dict({}, 0.004)
+    assert (back.late_ticks, back.missed_deadlines, back.tick_duration_p99) == (0, 0, 0.0)
+    assert back.stages == {} and back.lateness_max == 0.0
