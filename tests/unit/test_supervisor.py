@@ -338,3 +338,38 @@ def test_the_reset_window_counts_each_new_reset_once_and_drops_them_after_the_wi
     assert svc._count_identifier_resets(1.51, 1.0) == 0  # older than the window: dropped
     counters.resets[4] += 20_000  # more than the window holds: capped, not lost
     assert svc._count_identifier_resets(2.0, 1.0) == 10_000
+
+
+def test_each_guard_faults_at_the_tick_time_with_its_reason_and_counts_numeric_faults() -> None:
+    svc = _running(fault_on_link_lost=False)
+    svc.counters.faults = 5
+    limit = svc.config.control.divergence_resets
+    svc.engine.identifier.counters.resets[3] += limit
+    svc._safety_checks(7.5, fresh=True)
+    assert svc.counters.faults == 6  # added to, not set
+    assert svc.machine.history[-1].t == 7.5 and svc.events[-1].t == 7.5
+    assert svc.machine.reason.startswith("numeric fault: identifier diverging")
+    loss = _running(fault_on_link_lost=False)
+    while not loss.link.monitor.up_loss_test.decided:
+        loss.link.monitor.up_loss_test.update(lost=1, received=1)
+    loss._safety_checks(8.5, fresh=True)
+    assert loss.machine.history[-1].t == 8.5 and loss.events[-1].t == 8.5
+    assert loss.machine.reason.startswith("link loss: the uplink (commands)")
+
+
+def test_fault_hands_the_machine_its_reason() -> None:
+    svc = _running()
+    svc._fault("numeric fault: z", 1.0)
+    assert svc.machine.reason == "numeric fault: z"
+
+
+def test_start_and_stop_transitions_carry_the_request_time_and_resets_are_counted() -> None:
+    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    _link_ok(svc)
+    svc._apply(RunAction("start"), 1.25)
+    assert svc.machine.history[-1].t == 1.25
+    svc._apply(RunAction("stop"), 2.25)
+    assert svc.machine.history[-1].t == 2.25
+    svc._apply(RunAction("reset_identifier"), 3.0)
+    svc._apply(RunAction("reset_identifier"), 3.1)
+    assert svc.counters.identifier_resets == 2
