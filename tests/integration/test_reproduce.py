@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+import bounds
 from hd2ctl.experiments.figures import FIGURE_SIZE_PX
 from hd2ctl.experiments.reproduce import (
     RESULTS_KEYS,
@@ -103,8 +104,13 @@ def test_reproduce_results_json_has_the_documented_keys_and_finite_numbers(
         assert 0 < s["max_abs_u"] <= 24.0
     assert doc["scenarios"]["simulation"]["controller"] == "inverse_optimal"
     assert doc["scenarios"]["comparison_super_twisting"]["controller"] == "super_twisting"
-    # SI units: the simulation tracks within a millimetre, so x is well below 1e-3 (m)
-    assert doc["scenarios"]["simulation"]["tracking_rmse"]["x"] < 1e-3
+    # the CLI's figures are the in-process simulation's, in SI units (m, rad): within the
+    # bounds test_inverse_optimal.py asserts on the same scenario
+    track = doc["scenarios"]["simulation"]["tracking_rmse"]
+    bounds.check(
+        "inverse_optimal_simulation",
+        {f"default.track.{axis}": track[axis] for axis in ("x", "y", "theta")},
+    )
 
 
 def test_reproduce_results_md_has_the_tables(
@@ -209,4 +215,11 @@ def test_reproduce_with_a_different_plant_keeps_the_laptop_settings(tmp_path: Pa
         tmp_path, plant=heavy, only=["realtime_2"], figures=False, jobs=1, progress=None
     )
     assert record["plant"]["m"] == 40.0
-    assert record["scenarios"]["realtime_2"]["identification_range"]["x"] > 0
+    # the figures are those of the heavy plant: the same scenario run here on it gives them
+    # exactly (one seed)
+    got = record["scenarios"]["realtime_2"]
+    (heavy_sc,) = select_scenarios(heavy, 0, ["realtime_2"])
+    (run,) = run_scenarios([heavy_sc], jobs=1, progress=None)
+    want = scenario_summary(run.scenario, run.trace, 1.0)
+    for key in ("tracking_rmse", "identification_rmse", "identification_range"):
+        assert got[key] == want[key], key
