@@ -90,8 +90,9 @@ class EmulatorSection(_Section):
 class ControlSection(_Section):
     controller: Literal["inverse_optimal", "super_twisting"] = "inverse_optimal"
     u_limit: float = Field(24.0, gt=0, le=48.0, description="voltage limit, V")
-    aligned: bool = True
-    compensate: bool = False
+    scheme: Literal[
+        "uncompensated", "aligned", "predicted", "sample_time", "action_time", "action_time_pose"
+    ] = Field("aligned", description="how a tick meets the link's delay (docs/method.md §6)")
     fault_on_link_lost: bool = True
     storm_misses: int = Field(50, ge=1, description="missed deadlines in storm_window = FAULT")
     storm_window: float = Field(1.0, gt=0, le=60)

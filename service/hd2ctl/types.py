@@ -19,6 +19,7 @@ the robot only through :class:`RobotIO` and :class:`Measurement`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Final, Protocol, runtime_checkable
 
@@ -74,6 +75,9 @@ class Measurement:
     (after its own saturation), shape (2,). seq: the telemetry sequence number.
     applied_command_seq: the sequence number of the command those voltages came from
     (-1 when the robot applied none, e.g. its watchdog had stopped the motors).
+    t_local: the instant the sample was taken on the laptop's clock, s: the robot's ``t``
+    mapped by the link's clock-offset estimate (docs/link.md §1.1); NaN while no estimate
+    exists. The offline simulation has one clock, so there it is ``t``.
     """
 
     t: float
@@ -81,6 +85,7 @@ class Measurement:
     u_applied: FloatArray = field(default_factory=lambda: np.zeros(N_INPUTS))
     seq: int = 0
     applied_command_seq: int = -1
+    t_local: float = math.nan
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _frozen_array(self.x, (N_STATES,), "Measurement.x"))

@@ -42,6 +42,8 @@ def _call_kernel(
     eta: float,
     p_max: float = 1e4,
     w_max: float = 1e6,
+    w_lo: float = -np.inf,
+    w_hi: float = np.inf,
 ) -> np.ndarray:
     """Call an ekf_update implementation with scalar parameters broadcast to every neuron."""
     n, L = W.shape
@@ -56,6 +58,8 @@ def _call_kernel(
         np.full(n, eta),
         np.full(n, p_max),
         np.full(n, w_max),
+        np.full((n, L), w_lo),
+        np.full((n, L), w_hi),
         bad,
     )
     return bad

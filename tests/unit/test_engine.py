@@ -67,9 +67,8 @@ def _engine(
 ) -> tuple[ControlEngine, RhonnIdentifier]:
     ident = _identifier()
     model = PresentModel(ident)
-    eng = ControlEngine(
-        ident, {"c": controller}, "c", model, aligned=aligned, compensate=compensate
-    )
+    scheme = ("predicted" if compensate else "aligned") if aligned else "uncompensated"
+    eng = ControlEngine(ident, {"c": controller}, "c", model, scheme=scheme)
     return eng, ident
 
 

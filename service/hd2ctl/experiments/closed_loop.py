@@ -94,7 +94,12 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     lost); the robot applies the newest command it holds over [k, k+1], or zero volts once
     no command has arrived for its watchdog time (100 ms).
     """
-    rng = np.random.default_rng(sc.seed)
+    # one stream per source of randomness (SeedSequence.spawn), so two runs that differ only
+    # in the controller, the scheme or the loss rate see the same sensor noise, and a loss
+    # draw never shifts a noise draw
+    noise_rng, down_rng, up_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(3)
+    )
     plant = TrackedRobotPlant(
         sc.plant,
         x0=np.array(sc.x0),
@@ -130,10 +135,15 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     for k in range(n):
         # robot: sample and send
         x_true = plant.x
-        y = sc.sensor.measure(x_true, rng) if sc.sensor is not None else x_true
-        if not (sc.loss_down > 0 and rng.random() < sc.loss_down):
+        y = sc.sensor.measure(x_true, noise_rng) if sc.sensor is not None else x_true
+        if not (down_rng.random() < sc.loss_down):
             meas = Measurement(
-                t=k * sc.T, x=y, u_applied=u_applied, seq=k, applied_command_seq=applied_seq
+                t=k * sc.T,
+                x=y,
+                u_applied=u_applied,
+                seq=k,
+                applied_command_seq=applied_seq,
+                t_local=k * sc.T,  # one clock for both sides here
             )
             downlink.append((k + sc.delay_down, meas))
         # laptop: one tick on what arrived
@@ -141,8 +151,8 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         while downlink and downlink[0][0] <= k:
             samples.append(downlink.popleft()[1])
         reference = refgen.next()
-        out = engine.tick(samples, reference)
-        if not (sc.loss_up > 0 and rng.random() < sc.loss_up):
+        out = engine.tick(samples, reference, now=k * sc.T)
+        if not (up_rng.random() < sc.loss_up):
             uplink.append((k + sc.delay_up, out.seq, np.array(out.command.u)))
         # robot: take in commands, watchdog, apply over [k, k+1]
         while uplink and uplink[0][0] <= k:

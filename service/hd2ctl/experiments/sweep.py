@@ -26,11 +26,14 @@ from hd2ctl.robot.plant import PlantParams, SensorModel
 
 DELAYS_MS = (0, 9, 21, 45)
 LOSSES = (0.0, 0.05, 0.2)
-SCHEMES: dict[str, tuple[bool, bool]] = {  # name: (aligned, compensate)
-    "uncompensated": (False, False),
-    "aligned": (True, False),
-    "predicted": (True, True),
-}
+SCHEMES: tuple[str, ...] = (
+    "uncompensated",
+    "aligned",
+    "predicted",
+    "sample_time",
+    "action_time",
+    "action_time_pose",
+)
 T_SWEEP = 3e-3
 DURATION_S = 8.0
 
@@ -44,7 +47,7 @@ def sweep_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
     for delay_ms in DELAYS_MS:
         ticks = round(delay_ms * 1e-3 / T_SWEEP)
         for loss in LOSSES:
-            for scheme, (aligned, compensate) in SCHEMES.items():
+            for scheme in SCHEMES:
                 out.append(
                     Scenario(
                         sweep_name(delay_ms, loss, scheme),
@@ -53,7 +56,7 @@ def sweep_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
                         duration=DURATION_S,
                         profile=COMPARISON_PROFILE,
                         plant=plant,
-                        settings=replace(TUNED, aligned=aligned, compensate=compensate),
+                        settings=replace(TUNED, scheme=scheme),
                         sensor=SensorModel.hd2_like(),
                         delay_up=ticks // 2,
                         delay_down=ticks - ticks // 2,

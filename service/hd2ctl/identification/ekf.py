@@ -61,10 +61,13 @@ def ekf_update(
     eta: FloatArray,
     p_max: FloatArray,
     w_max: FloatArray,
+    w_lo: FloatArray,
+    w_hi: FloatArray,
     bad: BoolArray,
 ) -> None:
     """One decoupled EKF step of every neuron, in place on W and P, with the guards.
 
+    Each weight is then projected onto [w_lo, w_hi] (eq. 11b; -inf, inf for the free ones).
     bad[i] is set when neuron i must be reset (non-finite, |w| > w_max, or P lost its
     positive diagonal); its W, P are then left for the caller to re-initialise.
     """
@@ -85,6 +88,7 @@ def ekf_update(
         for a in range(L):
             K = PH[a] * M  # eq. 10: K_i = P_i H_i M_i
             W[i, a] += eta[i] * K * e[i]  # eq. 11: w_i(k+1) = w_i(k) + eta_i K_i e_i(k)
+            W[i, a] = min(max(W[i, a], w_lo[i, a]), w_hi[i, a])  # eq. 11b: the projection
             wmax = max(wmax, abs(W[i, a]))
             ok = ok and np.isfinite(W[i, a])
         dmax = 0.0
@@ -113,6 +117,10 @@ class DecoupledEkf:
       * a neuron whose largest diagonal entry of P exceeds p_max has its P scaled to it (12b);
       * a neuron with a non-finite weight or covariance, a non-positive diagonal of P, or a
         weight beyond w_max is reset (fresh random weights, P = P0) and counted.
+
+    ``bounds`` (w_lo, w_hi), each (n, L), confine weights to an interval after every step
+    (eq. 11b, the projection); a weight with a finite upper bound starts at it, and at every
+    reset, instead of at a random draw (the RHONN's learned input gains, docs/method.md §2.3).
     """
 
     def __init__(
@@ -122,6 +130,7 @@ class DecoupledEkf:
         rng: np.random.Generator,
         *,
         w_init_scale: float = 0.1,
+        bounds: tuple[FloatArray, FloatArray] | None = None,
     ) -> None:
         n, L = mask.shape
         per = params if isinstance(params, list) else [params] * n
@@ -130,6 +139,15 @@ class DecoupledEkf:
         self._mask = mask.copy()
         self._rng = rng
         self._w_init_scale = w_init_scale
+        if bounds is None:
+            self.w_lo, self.w_hi = np.full((n, L), -np.inf), np.full((n, L), np.inf)
+        else:
+            self.w_lo, self.w_hi = (np.array(b, dtype=np.float64) for b in bounds)
+            if self.w_lo.shape != (n, L) or self.w_hi.shape != (n, L):
+                raise ValueError(f"bounds must have shape {(n, L)}")
+            if not (self.w_lo <= self.w_hi).all():
+                raise ValueError("each lower bound must not exceed its upper bound")
+        self._bounded = np.isfinite(self.w_hi)
         self.set_params(per)
         self.W = np.zeros((n, L))
         self.P = np.zeros((n, L, L))
@@ -158,7 +176,9 @@ class DecoupledEkf:
 
     def _init_neuron(self, i: int) -> None:
         m = self._mask[i]
-        self.W[i] = np.where(m, self._rng.uniform(-1.0, 1.0, m.shape) * self._w_init_scale, 0.0)
+        draw = self._rng.uniform(-1.0, 1.0, m.shape) * self._w_init_scale
+        w = np.where(self._bounded[i], self.w_hi[i], draw)
+        self.W[i] = np.where(m, w, 0.0)
         self.P[i] = np.diag(np.where(m, self._p0[i], 0.0))
 
     def reset(self) -> None:
@@ -169,7 +189,18 @@ class DecoupledEkf:
     def update(self, H: FloatArray, e: FloatArray) -> BoolArray:
         """Train every neuron on regressors H (n, L) and errors e (n,); returns those reset."""
         ekf_update(
-            self.W, self.P, H, e, self.Q, self.R, self.eta, self._p_max, self._w_max, self._bad
+            self.W,
+            self.P,
+            H,
+            e,
+            self.Q,
+            self.R,
+            self.eta,
+            self._p_max,
+            self._w_max,
+            self.w_lo,
+            self.w_hi,
+            self._bad,
         )
         bad = self._bad.copy()
         if bad.any():

@@ -65,13 +65,19 @@ def _evaluate(
     G_const: FloatArray,
     G_cos: FloatArray,
     G_sin: FloatArray,
+    lrn: IntArray,
     fac: FloatArray,
     Z: FloatArray,
     f: FloatArray,
     G: FloatArray,
     drift: FloatArray,
 ) -> None:
-    """Fill Z (n, L), f (n,), G (n, 9) and drift (n,) at the delayed state xd (eq. 4, 6-8)."""
+    """Fill Z (n, L), f (n,), G (n, 9) and drift (n,) at the delayed state xd (eq. 4, 6-8).
+
+    lrn (m, 3) lists the learned couplings (neuron i, weight column t, G column): their
+    weight W[i, t] is added to G[i, col] (eq. 8b); their Z column stays 0 here (the
+    regressor of a learned input gain is the input, filled in at predict time).
+    """
     n_x = xd.shape[0]
     fac[_ZERO] = 0.0
     fac[_ONE] = 1.0
@@ -88,12 +94,14 @@ def _evaluate(
         f[i] = acc  # w_i^T z_i
     cth, sth = np.cos(xd[THETA]), np.sin(xd[THETA])
     for i in range(n):  # eq. 8: the fixed couplings, G = G_const + cos(theta) G_cos + ...
-        acc = f[i]
         for col in range(G.shape[1]):
-            g = G_const[i, col] + cth * G_cos[i, col] + sth * G_sin[i, col]
-            G[i, col] = g
-            if col < n_x:
-                acc += g * xd[col]
+            G[i, col] = G_const[i, col] + cth * G_cos[i, col] + sth * G_sin[i, col]
+    for m in range(lrn.shape[0]):  # eq. 8b: the learned couplings' weights
+        G[lrn[m, 0], lrn[m, 2]] += W[lrn[m, 0], lrn[m, 1]]
+    for i in range(n):
+        acc = f[i]
+        for col in range(n_x):
+            acc += G[i, col] * xd[col]
         drift[i] = acc
 
 
@@ -125,17 +133,37 @@ class Term:
 
 @dataclass(frozen=True, slots=True)
 class Coupling:
-    """One fixed weight wbar: ``weight * [cos|sin](theta) * source[index]`` (eq. 8).
+    """One coupling weight wbar: ``weight * [cos|sin](theta) * source[index]`` (eq. 8).
 
     source "state" multiplies the measured state x_index (the next block's state); source
     "input" multiplies u_index. ``trig`` multiplies by cos(theta) or sin(theta) for the
     kinematic block (the only place the geometry enters).
+
+    ``learned`` = (lo, hi): the weight is not fixed but trained with the others, projected
+    onto [lo * weight, hi * weight] after every step and started at hi * weight (eq. 8b, 11b;
+    docs/method.md §2.3). None: fixed at ``weight``.
     """
 
     source: Literal["state", "input"]
     index: int
     weight: float
     trig: Literal["", "cos", "sin"] = ""
+    learned: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.learned is not None:
+            lo, hi = self.learned
+            if not (0.0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"learned bounds must satisfy 0 < lo <= hi, got {self.learned}")
+            if self.trig:
+                raise ValueError("a learned coupling cannot carry a trig factor")
+            if self.weight <= 0:
+                raise ValueError("a learned coupling needs a positive nominal weight")
+
+    @property
+    def column(self) -> int:
+        """Its column in Gbar: the state index, or 7 + the input index."""
+        return self.index if self.source == "state" else N_STATES + self.index
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,8 +206,17 @@ class RhonnStructure:
         return "\n".join(lines)
 
 
+LEARNED_INPUT_GAINS: tuple[float, float] = (0.1, 1.0)
+"""The interval the input weights are learned in, as fractions of their nominal values
+50 T and 1000 T (docs/method.md §2.3)."""
+
+
 def default_structure(
-    geometry: Geometry, T: float, *, beta: tuple[float, ...] = (1.0,) * N_STATES
+    geometry: Geometry,
+    T: float,
+    *,
+    beta: tuple[float, ...] = (1.0,) * N_STATES,
+    input_gains: tuple[float, float] | None = None,
 ) -> RhonnStructure:
     """The RHONN used everywhere in hd2ctl (docs/method.md §2.2, table 1).
 
@@ -205,12 +242,12 @@ def default_structure(
         # v_j(k+1) = v_j(k) + w^T z + 50 T i_j: the speed persists (fixed weight 1) and the
         # trained terms learn its change; see docs/method.md §2.3 for why
         terms = (Term((j,)), Term((j, other)), Term((other,)), Term(), Term(linear=j))
-        fixed = (Coupling("state", j, 1.0), Coupling("state", current, w_v))
+        fixed = (Coupling("state", j, 1.0), Coupling("state", current, w_v, learned=input_gains))
         return NeuronSpec(j, terms, fixed)
 
     def current(j: int, speed_j: int, u: int) -> NeuronSpec:
         terms = (Term((j,)), Term((speed_j,)), Term((j, speed_j)), Term(), Term(linear=j))
-        return NeuronSpec(j, terms, (Coupling("input", u, w_i),))
+        return NeuronSpec(j, terms, (Coupling("input", u, w_i, learned=input_gains),))
 
     return RhonnStructure(
         neurons=(
@@ -299,18 +336,25 @@ class RhonnIdentifier:
         self.structure = structure
         self._beta = np.array(structure.beta, dtype=np.float64)
         self._build_tables(structure)
-        self._ekf = DecoupledEkf(self._mask, ekf or EkfParams(), np.random.default_rng(seed))
+        self._ekf = DecoupledEkf(
+            self._mask, ekf or EkfParams(), np.random.default_rng(seed), bounds=self._bounds
+        )
         self._delay = delay
         self.counters = IdentifierCounters()
         self._clear_history()
 
     # --- structure -> index tables (done once) ---------------------------------------------
     def _build_tables(self, s: RhonnStructure) -> None:
-        L = max(len(nr.terms) for nr in s.neurons)
+        def n_learned(nr: NeuronSpec) -> int:
+            return sum(c.learned is not None for c in nr.couplings)
+
+        L = max(len(nr.terms) + n_learned(nr) for nr in s.neurons)
         idx = np.full((N_STATES, L, _F), _ONE, dtype=np.intp)
         idx[:, :, 0] = _ZERO  # padded terms evaluate to 0
         mask = np.zeros((N_STATES, L), dtype=bool)
+        w_lo, w_hi = np.full((N_STATES, L), -np.inf), np.full((N_STATES, L), np.inf)
         g = {k: np.zeros((N_STATES, N_STATES + N_INPUTS)) for k in ("", "cos", "sin")}
+        learned: list[tuple[int, int, int]] = []
         for nr in s.neurons:
             for t, term in enumerate(nr.terms):
                 factors = [_SIG + j for j in term.sigmoids]
@@ -319,14 +363,31 @@ class RhonnIdentifier:
                 factors += [_ONE] * (_F - len(factors))
                 idx[nr.state, t] = factors
                 mask[nr.state, t] = True
+            t = len(nr.terms)
             for c in nr.couplings:
-                col = c.index if c.source == "state" else N_STATES + c.index
-                g[c.trig][nr.state, col] += c.weight
+                if c.learned is None:
+                    g[c.trig][nr.state, c.column] += c.weight
+                    continue
+                # a trained weight in column t of the neuron (its Z column stays 0: the
+                # regressor is filled in by predict(), eq. 8b), bounded (eq. 11b)
+                mask[nr.state, t] = True
+                w_lo[nr.state, t] = c.learned[0] * c.weight
+                w_hi[nr.state, t] = c.learned[1] * c.weight
+                learned.append((nr.state, t, c.column))
+                t += 1
         self._idx = (idx[:, :, 0], idx[:, :, 1], idx[:, :, 2])
         self._mask = mask
+        self._bounds = (w_lo, w_hi)
+        self._learned = np.array(learned, dtype=np.intp).reshape(-1, 3)
         self._G_const, self._G_cos, self._G_sin = g[""], g["cos"], g["sin"]
         self._factors = np.zeros(_LIN + N_STATES)
         self._factors[_ONE] = 1.0
+
+    @property
+    def learned_gains(self) -> FloatArray:
+        """The learned couplings' weights now, (m,) in the order of the structure."""
+        W = self._ekf.W
+        return np.array([W[i, t] for i, t, _ in self._learned])
 
     def _clear_history(self) -> None:
         self._history: deque[FloatArray] = deque(maxlen=self._delay + 1)  # x_used(k-l..k)
@@ -437,6 +498,7 @@ class RhonnIdentifier:
             self._G_const,
             self._G_cos,
             self._G_sin,
+            self._learned,
             self._factors,
             Z,
             f,
@@ -468,7 +530,12 @@ class RhonnIdentifier:
         if not np.isfinite(uu).all():
             raise ValueError(f"the input u must be finite, got {uu.tolist()}")
         self._xhat = m.predict(uu)
-        self._H = self._Z
+        H = self._Z
+        if self._learned.shape[0] and H is not None:  # eq. 8b: a learned weight's regressor
+            H = H.copy()
+            for i, t, col in self._learned:
+                H[i, t] = m.x[col] if col < N_STATES else uu[col - N_STATES]
+        self._H = H
         return self._xhat.copy()
 
     def step(self, x: npt.ArrayLike | None, u: npt.ArrayLike) -> tuple[Observation, FloatArray]:

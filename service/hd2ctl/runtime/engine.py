@@ -3,44 +3,97 @@
 The engine owns the identifier and the controllers; the fixed-period loop (runtime/loop.py)
 and the offline experiments (experiments/) both call :meth:`ControlEngine.tick` once per
 period, so the service and ``hd2ctl reproduce`` run the very same code. It knows nothing of
-sockets or clocks. docs/method.md §6 states both schemes.
+sockets or clocks: the tick's instant and the samples' instants are passed in (laptop clock,
+s). docs/method.md §6 states every scheme.
 
-Paper scheme (``aligned=False``), as the paper runs it over WiFi, per tick k:
-  1. observe the newest sample as x(k) (or None when none arrived: run on the prediction);
-  2. the controller computes u(k) from it; 3. predict xhat(k+1) for u(k).
-  With a delayed link this trains on pairs of a delayed state and the current command.
+Schemes (:class:`Scheme`), how a tick takes its samples and what the controller acts on:
 
-Aligned scheme (``aligned=True``, the default), per tick:
-  1. every new sample j, in order, trains the identifier on its true pair
-     (x(j-1), u applied during j-1 -> j) -> x(j), as the telemetry reports it (eq. 22);
-     a sample that never arrived is replaced by the prediction and not trained on;
-  2. with ``compensate``, the identified model is rolled forward from the newest sample over
-     the commands still in flight (sent, not yet applied as far as the robot has told us), to
-     the instant the new command will start acting (eq. 23); the controller acts on that
-     predicted present. Without it, the controller acts on the newest sample.
+* ``uncompensated`` (the paper's, as it runs over WiFi): observe the newest sample as x(k),
+  control on it, predict xhat(k+1) for the command just computed;
+* ``aligned``: every new sample j trains the identifier on its true pair
+  (x(j-1), u applied during j-1 -> j) -> x(j) (eq. 22); the controller acts on the newest
+  sample against the reference of now;
+* ``predicted``: aligned, and the identified model is rolled from the newest sample over
+  the commands in flight (eq. 23); the reference of now;
+* ``sample_time``: aligned; the newest sample against the reference of the instant it was
+  taken (§6.6);
+* ``action_time``: aligned; the state advanced from the newest sample to the instant the new
+  command starts acting (the pose by the geometry, eq. 25; the speeds and currents by the
+  identified model over the voltages expected to act meanwhile), against the reference of
+  that instant (§6.6);
+* ``action_time_pose``: as ``action_time``, but only the pose is advanced (at the sampled
+  sprocket speeds); speeds and currents stay as sampled.
+
 A non-finite command or prediction is a numeric fault: zero volts, and the caller is told.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
 
 from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
 from hd2ctl.runtime.delay import DelayEstimator
-from hd2ctl.types import N_STATES, Command, Controller, FloatArray, Measurement, Reference
+from hd2ctl.runtime.timing import (
+    ActionLag,
+    ReferenceHistory,
+    SentCommands,
+    advance_pose,
+)
+from hd2ctl.types import (
+    CURRENTS,
+    N_STATES,
+    SPEEDS,
+    THETA,
+    V1,
+    V2,
+    Command,
+    Controller,
+    FloatArray,
+    Geometry,
+    Measurement,
+    Reference,
+    X,
+    Y,
+)
+
+
+class Scheme(StrEnum):
+    """How a tick takes its samples in, and what state and reference the controller gets."""
+
+    UNCOMPENSATED = "uncompensated"
+    ALIGNED = "aligned"
+    PREDICTED = "predicted"
+    SAMPLE_TIME = "sample_time"
+    ACTION_TIME = "action_time"
+    ACTION_TIME_POSE = "action_time_pose"
+
+    @property
+    def aligned(self) -> bool:
+        """Trains on the pairs the telemetry reports (every scheme but the paper's)."""
+        return self is not Scheme.UNCOMPENSATED
+
+    @property
+    def timed(self) -> bool:
+        """Puts the state and the reference at one instant (needs the samples' instants)."""
+        return self in (Scheme.SAMPLE_TIME, Scheme.ACTION_TIME, Scheme.ACTION_TIME_POSE)
+
+
+SCHEMES: tuple[str, ...] = tuple(s.value for s in Scheme)
+DEFAULT_SCHEME: Scheme = Scheme.ALIGNED
 
 
 class PresentModel:
     """The model the controllers design on: the identifier's, at the state the tick runs on.
 
-    In the paper scheme that is the identifier's own regressor state; in the compensated
-    scheme the engine sets the predicted present state before calling the controller.
+    In the paper scheme that is the identifier's own regressor state; in the aligned schemes
+    the engine sets the state the controller acts on before calling it.
     """
 
     def __init__(self, identifier: RhonnIdentifier) -> None:
@@ -64,12 +117,16 @@ class TickOutput:
     """What one tick produced (all SI units).
 
     x_used: the state the controller acted on (the newest sample, a prediction when samples
-    were missing, or the predicted present when compensating); sample: the newest sample's
-    state (None when nothing arrived this tick); xhat_sample: the identifier's prediction
-    of that sample; ident_error: e = sample - xhat_sample (NaN when not available);
-    horizon: commands rolled over (the measured delay in ticks when compensating);
-    delay_ticks: the estimated loop delay l in ticks (runtime/delay.py);
-    command: the voltages sent; fault: a reason when the tick hit a numeric fault.
+    were missing, or the state advanced across the delay); t_used: the instant x_used
+    belongs to (laptop clock; NaN when the scheme does not place it); ref_used: the
+    reference the controller acted against (of now, or of t_used in the timed schemes);
+    sample: the newest sample's state (None when nothing arrived this tick); xhat_sample:
+    the identifier's prediction of that sample; ident_error: e = sample - xhat_sample (NaN
+    when not available); horizon: periods the state was advanced over (commands rolled over
+    in ``predicted``); delay_ticks: the estimated loop delay l in ticks (runtime/delay.py);
+    action_lag_s: when the command is expected to start acting, after the tick (None before
+    the robot has reported one); command: the voltages sent; fault: a reason when the tick
+    hit a numeric fault.
     """
 
     x_used: FloatArray
@@ -84,6 +141,9 @@ class TickOutput:
     seq: int
     controller: str
     fault: str | None = None
+    t_used: float = math.nan
+    ref_used: Reference | None = None
+    action_lag_s: float | None = None
 
     @property
     def measured(self) -> bool:
@@ -117,6 +177,35 @@ def roll_forward(
     return x
 
 
+def advance_state(
+    identifier: RhonnIdentifier | None,
+    geometry: Geometry,
+    x: FloatArray,
+    voltages: Sequence[tuple[float, float]],
+    T: float,
+) -> FloatArray:
+    """x advanced over one period per entry of ``voltages`` (eq. 25-27).
+
+    With an identifier, the speeds and currents follow the identified model under those
+    voltages, and the pose follows the geometry at the mean of each period's start and end
+    sprocket speeds (exact for speeds that change linearly over a period). Without one, the
+    speeds and currents stay as sampled and the pose moves at the sampled speeds.
+    """
+    out = np.array(x, dtype=np.float64)
+    px, py, pth = float(out[X]), float(out[Y]), float(out[THETA])
+    for u in voltages:
+        v1, v2 = float(out[V1]), float(out[V2])
+        if identifier is not None:
+            nxt = identifier.model_at(out).predict(np.array(u))
+            w1, w2 = float(nxt[V1]), float(nxt[V2])
+            out[SPEEDS] = nxt[SPEEDS]
+            out[CURRENTS] = nxt[CURRENTS]
+            v1, v2 = 0.5 * (v1 + w1), 0.5 * (v2 + w2)
+        px, py, pth = advance_pose(px, py, pth, v1, v2, geometry, T)
+        out[X], out[Y], out[THETA] = px, py, pth
+    return out
+
+
 class ControlEngine:
     """Runs ticks, keeps the command history, switches controllers without a bump."""
 
@@ -127,30 +216,44 @@ class ControlEngine:
         active: str,
         model: PresentModel,
         *,
-        aligned: bool = True,
-        compensate: bool = False,
+        scheme: Scheme | str = DEFAULT_SCHEME,
+        geometry: Geometry | None = None,
+        T: float | None = None,
         auto_delay: bool = True,
         max_horizon: int = 64,
+        predictor: RhonnIdentifier | None = None,
     ) -> None:
         if active not in controllers:
             raise ValueError(f"unknown controller {active!r}")
+        self.scheme = Scheme(scheme)
+        if self.scheme.timed and (geometry is None or T is None):
+            raise ValueError(f"scheme {self.scheme.value!r} needs the geometry and T")
         self.identifier = identifier
+        self.predictor = predictor
         self.controllers = dict(controllers)
         self.model = model
-        self.aligned = aligned
-        self.compensate = compensate
+        self.geometry = geometry
+        self.T = T
         self.auto_delay = auto_delay  # the paper scheme's l follows the measured delay
         self.delay = DelayEstimator()
+        self.action_lag = ActionLag()
         self.max_horizon = max_horizon
         self._active = active
         self._u_last = np.zeros(2)
         self._seq = -1  # sequence number of the last command sent
-        self._sent: deque[tuple[int, FloatArray]] = deque(maxlen=max_horizon + 1)
+        self._ticks = 0
+        self._sent = SentCommands(max_horizon + 1)
+        self._refs = ReferenceHistory(4 * (max_horizon + 1))
         self._last_sample = -1  # sequence number of the newest sample taken in
         self._last_applied = -1  # the command the robot applied up to that sample
         self._xhat_next: FloatArray | None = None  # paper scheme: prediction of next sample
-        self._x_newest = np.zeros(N_STATES)  # aligned scheme: state at the newest sample
+        self._x_newest = np.zeros(N_STATES)  # aligned schemes: state at the newest sample
+        self._t_newest = math.nan  # and the instant it was taken (laptop clock)
         self.timing = (0.0, 0.0)  # last tick: identify and control durations, s
+
+    @property
+    def aligned(self) -> bool:
+        return self.scheme.aligned
 
     @property
     def active(self) -> str:
@@ -171,6 +274,8 @@ class ControlEngine:
     def reset_identifier(self) -> None:
         """Fresh weights; the next sample starts a new training history."""
         self.identifier.reset()
+        if self.predictor is not None:
+            self.predictor.reset()
         self._xhat_next = None
         self._last_sample = -1
 
@@ -192,16 +297,16 @@ class ControlEngine:
 
     def _command_after(self, seq: int) -> tuple[int, FloatArray]:
         """The command after ``seq`` (our best guess of what the robot applied next)."""
-        for s, u in self._sent:
-            if s > seq:
-                return s, u
-        return seq, self._u_last
+        after = self._sent.first_after(seq)
+        return (seq, self._u_last) if after is None else (after[0], np.array(after[1]))
 
     def _take_aligned(self, samples: Sequence[Measurement]) -> _Taken | None:
         taken: _Taken | None = None
+        T = self.T
         for s in sorted(samples, key=lambda m: m.seq):
             if s.seq + _RESTART_GAP < self._last_sample:
                 self._last_sample = -1  # the robot restarted: its sample counter began anew
+                self.action_lag.reset()
             if s.seq <= self._last_sample:
                 continue  # a duplicate or a sample older than one already used: never paired
             xhat = _NAN
@@ -220,9 +325,16 @@ class ControlEngine:
                     guess, u_guess = self._command_after(guess)
                     self.identifier.predict(u_guess)
                     self.identifier.observe(None)
+                    if self.predictor is not None:
+                        self.predictor.predict(u_guess)
+                        self.predictor.observe(None)
                     missing += 1
                 xhat = self.identifier.predict(u_j)  # eq. 22: (x(j-1), u(j-1 -> j))
+                if self.predictor is not None:
+                    self.predictor.predict(u_j)
             obs = self.identifier.observe(x_j)
+            if self.predictor is not None:
+                self.predictor.observe(x_j)
             error = obs.error
             if missing:  # predicted across a gap: a multi-step error, not the one-step e(k)
                 xhat, error = _NAN, _NAN
@@ -230,44 +342,89 @@ class ControlEngine:
             missing += taken.missing if taken else 0
             taken = _Taken(obs.x_used, xhat, error, trained, missing, s.x)
             self._last_sample = s.seq
+            self._t_newest = s.t_local
             if s.applied_command_seq >= 0:
                 self._last_applied = s.applied_command_seq
+                if T is not None:  # eq. 26: the interval [t_j - T, t_j] began with it
+                    self.action_lag.observe(
+                        s.applied_command_seq,
+                        s.t_local - T,
+                        self._sent.sent_at(s.applied_command_seq),
+                    )
         return taken
 
-    def _present(self, x_newest: FloatArray) -> tuple[FloatArray, int]:
-        """Roll the model from the newest sample over the commands in flight (eq. 23)."""
-        in_flight = [u for s, u in self._sent if s > self._last_applied]
-        return roll_forward(self.identifier, x_newest, in_flight), len(in_flight)
+    def _in_flight(self) -> list[FloatArray]:
+        return [np.array(u) for _, u in self._sent.after(self._last_applied)]
+
+    def _present(self, now: float, reference: Reference) -> tuple[FloatArray, int, float, Reference]:
+        """The state the controller acts on, the periods it was advanced over, its instant,
+        and the reference of that instant."""
+        x = self._x_newest
+        scheme = self.scheme
+        if self._last_sample < 0:
+            return x, 0, math.nan, reference
+        if scheme is Scheme.PREDICTED:
+            in_flight = self._in_flight()
+            return roll_forward(self.identifier, x, in_flight), len(in_flight), math.nan, reference
+        if not scheme.timed or not math.isfinite(self._t_newest):
+            return x, 0, math.nan, reference
+        assert self.T is not None and self.geometry is not None
+        t_j = self._t_newest
+        if scheme is Scheme.SAMPLE_TIME:
+            return x, 0, t_j, self._refs.at(t_j)
+        lag = self.action_lag.value
+        t_act = now + (lag if lag is not None else 0.0)  # the new command's first instant
+        # the robot's boundaries lie on the sample's grid t_j + m T: the action instant is the
+        # nearest of them
+        n = min(self.max_horizon, max(0, round((t_act - t_j) / self.T)))
+        t_used = t_j + n * self.T
+        if n == 0:
+            return x, 0, t_j, self._refs.at(t_j)
+        if scheme is Scheme.ACTION_TIME:
+            volts = self._sent.schedule(self._last_applied, t_j, n, self.T, lag or 0.0)
+            x_adv = advance_state(
+                self.predictor or self.identifier, self.geometry, x, volts, self.T
+            )
+        else:  # ACTION_TIME_POSE: only the pose, at the sampled speeds
+            x_adv = advance_state(None, self.geometry, x, [(0.0, 0.0)] * n, self.T)
+        return x_adv, n, t_used, self._refs.at(t_used)
 
     def tick(
         self,
         samples: Sequence[Measurement],
         reference: Reference,
         *,
+        now: float | None = None,
         armed: bool = True,
         command_seq: int | None = None,
     ) -> TickOutput:
         """One tick on the samples that arrived since the last one (in any order).
 
+        ``reference`` is the reference of now; ``now`` the tick's instant on the laptop's
+        clock, s (the same clock as the samples' ``t_local``; by default tick k is at k T).
         With ``armed`` False the identifier still runs but the command is zero.
         ``command_seq`` is the sequence number the command will be sent with (the link's),
         which the robot reports back as applied_command_seq; by default the engine numbers
         its commands 0, 1, 2, ...
         """
         t_start = time.perf_counter()
+        if now is None:
+            now = self._ticks * (self.T if self.T is not None else 1.0)
+        self._ticks += 1
+        self._refs.record(now, reference)
         horizon = 0
-        if self.aligned:
+        t_used = math.nan
+        ref_used = reference
+        if self.scheme.aligned:
             taken = self._take_aligned(samples)
             if taken is not None:
                 self._x_newest = taken.x_used
-            x_used = self._x_newest
-            if self.compensate and self._last_sample >= 0:
-                x_used, horizon = self._present(self._x_newest)
+            x_used, horizon, t_used, ref_used = self._present(now, reference)
         else:
             taken = self._take_paper(samples)
             x_used = taken.x_used
         if samples and self._last_applied >= 0:  # eq. 24: the loop delay l, in ticks
-            in_flight = sum(1 for s, _ in self._sent if s > self._last_applied)
+            in_flight = self._sent.count_after(self._last_applied)
             l_est = self.delay.update(in_flight)
             if self.auto_delay and not self.aligned and l_est != self.identifier.delay:
                 self.identifier.delay = l_est  # the time-delay RHONN of the paper scheme
@@ -279,7 +436,7 @@ class ControlEngine:
         if armed:
             used = Measurement(t=0.0, x=x_used, seq=self._last_sample)
             try:
-                command = self.controllers[self._active].update(used, reference)
+                command = self.controllers[self._active].update(used, ref_used)
             except (FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
                 fault, command = f"controller: {exc}", Command.zero()
         if not self.aligned:
@@ -295,8 +452,9 @@ class ControlEngine:
         t_done = time.perf_counter()
         self.timing = (t_identified - t_start, t_done - t_identified)
         self._seq = self._seq + 1 if command_seq is None else command_seq
-        self._sent.append((self._seq, np.array(command.u)))
-        self._u_last = np.array(command.u)
+        u = command.u
+        self._sent.append(self._seq, now, (float(u[0]), float(u[1])))
+        self._u_last = np.array(u)
         newest = None if taken is None else taken.sample
         return TickOutput(
             x_used=np.array(x_used),
@@ -311,4 +469,7 @@ class ControlEngine:
             seq=self._seq,
             controller=self._active,
             fault=fault,
+            t_used=t_used,
+            ref_used=ref_used,
+            action_lag_s=self.action_lag.value,
         )

@@ -14,8 +14,8 @@ from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwist
 from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.identification.ekf import EkfParams
-from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
-from hd2ctl.runtime.engine import ControlEngine, PresentModel
+from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
+from hd2ctl.runtime.engine import DEFAULT_SCHEME, SCHEMES, ControlEngine, PresentModel
 from hd2ctl.types import Controller, Geometry
 
 
@@ -29,8 +29,11 @@ class ControllerSettings:
     ekf: EkfParams = field(default_factory=EkfParams)
     u_limit: float = 24.0
     identifier_delay: int = 0
-    aligned: bool = True  # train on the pairs the telemetry reports (engine docstring)
-    compensate: bool = False  # act on the state predicted across the delay (issue 8)
+    scheme: str = DEFAULT_SCHEME.value  # how a tick meets the link's delay (engine docstring)
+
+    def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
 
 
 def build_controllers(
@@ -64,13 +67,22 @@ def build_engine(
         default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
     )
     model = PresentModel(identifier)
+    predictor = (
+        RhonnIdentifier(
+            default_structure(geometry, T, input_gains=LEARNED_INPUT_GAINS), settings.ekf, seed=seed
+        )
+        if settings.scheme == "action_time"
+        else None
+    )
     return ControlEngine(
         identifier,
         build_controllers(geometry, T, settings, model),
         controller,
         model,
-        aligned=settings.aligned,
-        compensate=settings.compensate,
+        scheme=settings.scheme,
+        geometry=geometry,
+        T=T,
+        predictor=predictor,
     )
 
 

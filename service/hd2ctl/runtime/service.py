@@ -166,8 +166,7 @@ class ControlService:
             ekf=g.ekf.to_params(),
             u_limit=ctl.u_limit,
             identifier_delay=g.delay,
-            aligned=ctl.aligned,
-            compensate=ctl.compensate,
+            scheme=ctl.scheme,
         )
         self.engine = build_engine(self.geometry, self.T, self.settings, ctl.controller, seed=0)
         r = config.reference
