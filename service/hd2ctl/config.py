@@ -92,7 +92,13 @@ class ControlSection(_Section):
     u_limit: float = Field(24.0, gt=0, le=48.0, description="voltage limit, V")
     scheme: Literal[
         "uncompensated", "aligned", "predicted", "sample_time", "action_time", "action_time_pose"
-    ] = Field("aligned", description="how a tick meets the link's delay (docs/method.md §6)")
+    ] = Field("action_time", description="how a tick meets the link's delay (docs/method.md §6)")
+    start_ramp_s: float = Field(
+        0.5, ge=0, le=10, description="start phase: the voltage limit ramps up over this long, s"
+    )
+    start_floor_v: float = Field(
+        2.0, gt=0, le=48, description="start phase: the voltage limit it ramps up from, V"
+    )
     fault_on_link_lost: bool = True
     storm_misses: int = Field(50, ge=1, description="missed deadlines in storm_window = FAULT")
     storm_window: float = Field(1.0, gt=0, le=60)

@@ -104,3 +104,28 @@ class SuperTwistingGains:
     def __post_init__(self) -> None:
         object.__setattr__(self, "k1", _positive("super_twisting.k1", self.k1, 1e3))
         object.__setattr__(self, "k2", _positive("super_twisting.k2", self.k2, 1e5))
+
+
+@dataclass(frozen=True, slots=True)
+class SuperTwistingKinematicGains:
+    """Kinematic-level super-twisting (eq. 28-29): along the track k1_v in (m/s)/m^(1/2),
+    k2_v in m/s^2 per m; across, k1_w in (rad/s)/rad^(1/2), k2_w in rad/s^2 per rad, and the
+    lateral weight k_lat in rad/m."""
+
+    k1_v: float = 0.5
+    k2_v: float = 5.0
+    k1_w: float = 2.0
+    k2_w: float = 20.0
+    k_lat: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name, upper in (
+            ("k1_v", 1e2),
+            ("k2_v", 1e4),
+            ("k1_w", 1e2),
+            ("k2_w", 1e4),
+            ("k_lat", 1e3),
+        ):
+            object.__setattr__(
+                self, name, _positive(f"super_twisting_kinematic.{name}", getattr(self, name), upper)
+            )

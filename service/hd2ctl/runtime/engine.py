@@ -86,7 +86,37 @@ class Scheme(StrEnum):
 
 
 SCHEMES: tuple[str, ...] = tuple(s.value for s in Scheme)
-DEFAULT_SCHEME: Scheme = Scheme.ALIGNED
+DEFAULT_SCHEME: Scheme = Scheme.ACTION_TIME  # the settings' and the service's default
+
+
+@dataclass(frozen=True, slots=True)
+class StartPhase:
+    """The first seconds after the controller is armed, while the identifier learns
+    (docs/method.md §6.7): the commands are clipped to a limit that ramps linearly from
+    ``floor`` V to ``full`` V over ``ramp_s`` seconds. ramp_s = 0: no start phase."""
+
+    ramp_s: float = 0.0
+    floor: float = 2.0
+    full: float = 24.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0):
+            raise ValueError(f"ramp_s must be >= 0, got {self.ramp_s}")
+        if not (0 < self.floor <= self.full and math.isfinite(self.full)):
+            raise ValueError(f"need 0 < floor <= full, got {self.floor}, {self.full}")
+
+    def limit_at(self, t: float) -> float:
+        """The voltage limit t seconds after arming."""
+        if t >= self.ramp_s:
+            return self.full
+        return self.floor + (self.full - self.floor) * t / self.ramp_s
+
+    def limit(self, command: Command, t: float) -> Command:
+        lim = self.limit_at(t)
+        if lim >= self.full:
+            return command
+        u = np.clip(command.u, -lim, lim)
+        return Command(u, saturated=command.saturated or bool((u != command.u).any()))
 
 
 class PresentModel:
@@ -216,12 +246,13 @@ class ControlEngine:
         active: str,
         model: PresentModel,
         *,
-        scheme: Scheme | str = DEFAULT_SCHEME,
+        scheme: Scheme | str = Scheme.ALIGNED,
         geometry: Geometry | None = None,
         T: float | None = None,
         auto_delay: bool = True,
         max_horizon: int = 64,
         predictor: RhonnIdentifier | None = None,
+        start: StartPhase | None = None,
     ) -> None:
         if active not in controllers:
             raise ValueError(f"unknown controller {active!r}")
@@ -230,6 +261,8 @@ class ControlEngine:
             raise ValueError(f"scheme {self.scheme.value!r} needs the geometry and T")
         self.identifier = identifier
         self.predictor = predictor
+        self.start = start or StartPhase()
+        self._armed_for = 0.0  # s since the controller was armed (the start phase's clock)
         self.controllers = dict(controllers)
         self.model = model
         self.geometry = geometry
@@ -439,6 +472,10 @@ class ControlEngine:
                 command = self.controllers[self._active].update(used, ref_used)
             except (FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
                 fault, command = f"controller: {exc}", Command.zero()
+            command = self.start.limit(command, self._armed_for)
+            self._armed_for += self.T if self.T is not None else 1.0
+        else:
+            self._armed_for = 0.0
         if not self.aligned:
             self._xhat_next = self.identifier.predict(command.u)
             if not np.isfinite(self._xhat_next).all():

@@ -10,12 +10,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.gains import (
+    InverseOptimalGains,
+    KinematicGains,
+    SuperTwistingGains,
+    SuperTwistingKinematicGains,
+)
 from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.super_twisting import SuperTwistingController
+from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
-from hd2ctl.runtime.engine import DEFAULT_SCHEME, SCHEMES, ControlEngine, PresentModel
+from hd2ctl.runtime.engine import (
+    DEFAULT_SCHEME,
+    SCHEMES,
+    ControlEngine,
+    PresentModel,
+    StartPhase,
+)
 from hd2ctl.types import Controller, Geometry
 
 
@@ -26,10 +38,15 @@ class ControllerSettings:
     kinematic: KinematicGains = field(default_factory=KinematicGains)
     inverse_optimal: InverseOptimalGains = field(default_factory=InverseOptimalGains)
     super_twisting: SuperTwistingGains = field(default_factory=SuperTwistingGains)
+    super_twisting_kinematic: SuperTwistingKinematicGains = field(
+        default_factory=SuperTwistingKinematicGains
+    )
     ekf: EkfParams = field(default_factory=EkfParams)
     u_limit: float = 24.0
     identifier_delay: int = 0
     scheme: str = DEFAULT_SCHEME.value  # how a tick meets the link's delay (engine docstring)
+    start_ramp_s: float = 0.5  # the start phase: the voltage limit ramps up over this long
+    start_floor_v: float = 2.0  # from this limit (docs/method.md §6.7)
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
@@ -39,7 +56,7 @@ class ControllerSettings:
 def build_controllers(
     geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
 ) -> dict[str, Controller]:
-    """The two controllers with the settings; only geometry and T describe the robot."""
+    """The controllers with the settings; only geometry and T describe the robot."""
     return {
         "inverse_optimal": InverseOptimalController(
             geometry,
@@ -54,6 +71,13 @@ def build_controllers(
             T,
             kinematic=settings.kinematic,
             gains=settings.super_twisting,
+            u_limit=settings.u_limit,
+        ),
+        "super_twisting_kinematic": SuperTwistingKinematicController(
+            geometry,
+            T,
+            gains=settings.super_twisting_kinematic,
+            inner=settings.super_twisting,
             u_limit=settings.u_limit,
         ),
     }
@@ -83,6 +107,7 @@ def build_engine(
         geometry=geometry,
         T=T,
         predictor=predictor,
+        start=StartPhase(settings.start_ramp_s, min(settings.start_floor_v, settings.u_limit), settings.u_limit),
     )
 
 

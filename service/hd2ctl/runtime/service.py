@@ -167,6 +167,8 @@ class ControlService:
             u_limit=ctl.u_limit,
             identifier_delay=g.delay,
             scheme=ctl.scheme,
+            start_ramp_s=ctl.start_ramp_s,
+            start_floor_v=ctl.start_floor_v,
         )
         self.engine = build_engine(self.geometry, self.T, self.settings, ctl.controller, seed=0)
         r = config.reference
