@@ -266,6 +266,13 @@ def create_app(
                     k: s.get(f"rtt_{k}_s") for k in ("last", "min", "median", "p95", "p99", "max")
                 },
                 "one_way_s": s.get("one_way_s"),
+                # the robot's clock and each direction's delay (docs/link.md §1.1)
+                "clock": {
+                    "offset_s": s.get("clock_offset_s"),
+                    "skew_ppm": s.get("clock_skew_ppm"),
+                    "exchanges": s.get("clock_exchanges"),
+                },
+                "delay_s": {"up": s.get("delay_up_s"), "down": s.get("delay_down_s")},
                 "loss": {
                     "down": s.get("down_loss"),
                     "up": s.get("up_loss"),

@@ -57,6 +57,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
+from hd2ctl.link.clock import ClockOffsetEstimator
 from hd2ctl.link.loss_test import LossCusum, LossTestConfig
 
 _SEQ_MOD: Final = 1 << 32
@@ -191,6 +192,12 @@ class LinkSnapshot:
     rtt_p99_s: float | None
     rtt_max_s: float | None
     one_way_s: float | None
+    # the robot's clock (docs/link.md §1.1): robot minus laptop, and the one-way delays
+    clock_offset_s: float | None
+    clock_skew_ppm: float | None
+    clock_exchanges: int
+    delay_up_s: float | None
+    delay_down_s: float | None
     # measurement age at the ticks
     ticks: int
     stale_ticks: int
@@ -296,6 +303,8 @@ class LinkMonitor:
         self._rtt_last: float | None = None
         self._rtt_median_cache: tuple[float, float | None] = (0.0, None)  # (computed at, s)
         self._rtt_count = 0
+        # the robot's clock
+        self.clock = ClockOffsetEstimator()
         # ages at ticks
         self._ages: deque[tuple[float, float]] = deque(maxlen=n)
         self._age_last: float | None = None
@@ -325,6 +334,7 @@ class LinkMonitor:
         echo_hold_s: float = 0.0,
         commands_received: int | None = None,
         commands_missed: int | None = None,
+        sent_s: float | None = None,
     ) -> Arrival:
         """One valid telemetry packet arrived at ``now``; returns how it relates to the others.
 
@@ -335,6 +345,8 @@ class LinkMonitor:
                 the robot has not received a command yet).
             echo_hold_s: how long the robot held that command before sending this packet, s.
             commands_received, commands_missed: the robot's uplink counters.
+            sent_s: the robot's send time of this packet, its clock, s (the clock estimate
+                takes it with the echo: docs/link.md §1.1).
         """
         arrival = self._sequence(seq, now)
         if arrival is Arrival.STALE:
@@ -354,6 +366,8 @@ class LinkMonitor:
             rtt = now - echo_sent_s - echo_hold_s
             if math.isfinite(rtt) and rtt >= 0.0:
                 self._add_rtt(now, rtt)
+            if sent_s is not None and arrival is Arrival.NEW:
+                self.clock.add(echo_sent_s, sent_s - echo_hold_s, sent_s, now)
         if arrival is Arrival.NEW and commands_received is not None and commands_missed is not None:
             counters = (int(commands_received), int(commands_missed))
             if self._up_base is None:
@@ -393,6 +407,7 @@ class LinkMonitor:
         self._prev_transit = None
         self.down_loss_test.reset()
         self.up_loss_test.reset()
+        self.clock.reset()
         self._resyncs += 1
 
     def on_tick(self, now: float, *, fresh: bool) -> LinkState:
@@ -596,6 +611,8 @@ class LinkMonitor:
         lost = max(0, expected - received)
         up_r, up_m = self._up_totals()
         bursts_win = [g for _, g in self._burst_win]
+        clock = self.clock.estimate
+        delays = self.clock.delays()
         scalars: dict[str, Any] = dict(
             t=now,
             state=state,
@@ -631,6 +648,11 @@ class LinkMonitor:
             rtt_samples=len(self._rtt),
             rtt_last_s=self._rtt_last,
             one_way_s=self._one_way(now),
+            clock_offset_s=None if clock is None else clock.offset_at(now),
+            clock_skew_ppm=None if clock is None else clock.skew * 1e6,
+            clock_exchanges=self.clock.exchanges,
+            delay_up_s=None if delays is None else delays[0],
+            delay_down_s=None if delays is None else delays[1],
             ticks=self._ticks,
             stale_ticks=self._stale_ticks,
             max_stale_run=self._max_stale_run,

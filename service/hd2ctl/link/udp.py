@@ -40,6 +40,7 @@ from typing import Final
 
 import numpy as np
 
+from hd2ctl.link.clock import ClockEstimate
 from hd2ctl.link.monitor import Arrival, LinkMonitor, LinkState, MonitorConfig
 from hd2ctl.link.protocol import (
     NO_SEQ,
@@ -108,17 +109,20 @@ def _now_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-def _measurement(packet: Packet) -> Measurement | None:
+def _measurement(packet: Packet, clock: ClockEstimate | None) -> Measurement | None:
+    """The telemetry as a Measurement; ``t_local`` from the clock estimate (NaN: none yet)."""
     t = packet.payload
     if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
         return None
     applied = t.applied_command_seq
+    t_robot = t.sample_time_us * 1e-6
     return Measurement(
-        t=t.sample_time_us * 1e-6,
+        t=t_robot,
         x=np.array(t.state),
         u_applied=np.array(t.u_applied),
         seq=t.sample_index,
         applied_command_seq=-1 if applied == NO_SEQ else applied,
+        t_local=math.nan if clock is None else clock.to_local(t_robot),
     )
 
 
@@ -347,6 +351,7 @@ class RobotLink:
             echo_hold_s=header.echo_hold_us * 1e-6,
             commands_received=t.commands_received,
             commands_missed=t.commands_missed,
+            sent_s=header.timestamp_us * 1e-6,
         )
         if arrival is Arrival.NEW:
             self._pending.append(packet)
@@ -381,7 +386,8 @@ class RobotLink:
         self._pending.clear()
         self._unread = False
         self.monitor.on_tick(now, fresh=bool(packets))
-        return [m for m in (_measurement(p) for p in packets) if m is not None]
+        clock = self.monitor.clock.estimate
+        return [m for m in (_measurement(p, clock) for p in packets) if m is not None]
 
     def write(self, command: Command) -> None:
         """Send ``command`` as one COMMAND packet; never blocks, never raises for a bad link.

@@ -54,6 +54,8 @@ _DRAIN_MAX: Final = 256  # datagrams read per socket per loop pass
 _LATENESS_RING: Final = 1 << 17  # ~6.5 min of samples at 3 ms
 _WAIT_CAP_S: Final = 0.05  # never sleep longer, so stop() is prompt
 _CONTROL_MAX: Final = 65507
+_TRUTH_RING: Final = 1 << 15  # true poses kept (~98 s at 3 ms): the tests' ground truth
+_TRUTH_ROWS: Final = 1000  # at most this many rows per "truth" reply (fits one datagram)
 
 Address = tuple[str, int]
 Datagram = tuple[bytes, Address]
@@ -143,6 +145,10 @@ class RobotEmulator:
         self._cpu0 = (0.0, 0.0, 0.0)  # (wall, process, thread) CPU clocks at loop start
         self._loop_wall = 0.0  # wall time and loop-thread CPU time since then, s
         self._loop_cpu = 0.0
+        # the true pose at every sample boundary (robot time, x, y, theta): ground truth for
+        # tests of the laptop side, which no packet carries
+        self._truth = np.zeros((_TRUTH_RING, 4))
+        self._n_truth = 0
 
     # ------------------------------------------------------------ life cycle
 
@@ -291,7 +297,12 @@ class RobotEmulator:
             self._overruns += 1
         if now_us >= fw.next_sample_us:
             self._record_lateness(now - fw.next_sample_us * 1e-6)
+            boundary_s = fw.next_sample_us * 1e-6
             datagram = fw.sample(now_us)
+            row = self._truth[self._n_truth % _TRUTH_RING]
+            row[0] = boundary_s
+            row[1:] = fw.true_state[:3]
+            self._n_truth += 1
             self._loop_wall = now
             self._loop_cpu = time.thread_time() - self._cpu0[2]
             if datagram is not None and self._peer is not None:
@@ -351,6 +362,11 @@ class RobotEmulator:
         window; ``start`` in emulator seconds, default now.
         ``{"cmd": "inject", "hex": "...", "count": n}``: send raw bytes from the robot's socket
         to the peer, unimpaired (fault injection for testing a laptop side).
+        ``{"cmd": "truth", "since": t, "every": n}``: the true pose at every n-th sample
+        boundary after robot time t (s), ``{"rows": [[t, x, y, theta], ...], "more": bool}``
+        (at most 1000 rows a reply; ask again from the last t while ``more``), and
+        ``clock_origin_s``, the robot clock's zero on the machine's monotonic clock (the
+        tests' ground truth; nothing on the link carries it).
         Raises ControlError (a ValueError).
         """
         cmd = request.get("cmd")
@@ -385,7 +401,28 @@ class RobotEmulator:
                 return {"impairments": self._impairments(), "t": self.now()}
             if cmd == "inject":
                 return {"sent": self._inject(request)}
-        raise ControlError(f"unknown cmd {cmd!r} (known: status, ping, impair, blackout, inject)")
+            if cmd == "truth":
+                return self._truth_rows(request)
+        raise ControlError(
+            f"unknown cmd {cmd!r} (known: status, ping, impair, blackout, inject, truth)"
+        )
+
+    def _truth_rows(self, request: dict[str, Any]) -> dict[str, Any]:
+        since, every = request.get("since", -1.0), request.get("every", 1)
+        if isinstance(since, bool) or not isinstance(since, int | float):
+            raise ControlError("truth 'since' must be a number (robot seconds)")
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ControlError("truth 'every' must be an int >= 1")
+        n = min(self._n_truth, _TRUTH_RING)
+        start = self._n_truth - n
+        idx = np.arange(start, self._n_truth) % _TRUTH_RING
+        rows = self._truth[idx]
+        rows = rows[rows[:, 0] > since][::every]
+        return {
+            "rows": rows[:_TRUTH_ROWS].round(7).tolist(),
+            "more": len(rows) > _TRUTH_ROWS,
+            "clock_origin_s": self._t0,
+        }
 
     def _inject(self, request: dict[str, Any]) -> int:
         """Fault injection: send raw bytes from the robot's socket to the peer, unimpaired."""

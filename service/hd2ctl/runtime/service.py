@@ -368,7 +368,12 @@ class ControlService:
             self.reference.next(self.loop.last_skipped) if running else self.reference.hold()
         )
         out = self.engine.tick(
-            samples, reference, armed=running, command_seq=self.link.next_command_seq
+            samples,
+            reference,
+            # the tick's instant on the link's clock (monotonic), as the samples' t_local
+            now=self.loop.last_deadline - self._clock_offset,
+            armed=running,
+            command_seq=self.link.next_command_seq,
         )
         identify_s, control_s = self.engine.timing
         self.loop.split("identify", identify_s, "control", control_s)
@@ -595,11 +600,13 @@ class ControlService:
             "state": str(self.machine.state),
             "reason": self.machine.reason,
             "controller": self.engine.active,
+            "scheme": self.engine.scheme.value,
             "link_state": str(self.link.monitor.state),
             "link_address": _fmt(self.local_address),
             "robot_address": _fmt(self.robot_address),
             "period_s": self.T,
             "uptime_s": self.now(),
+            "clock_origin_s": self._t0,  # service time 0 on the monotonic clock
             "ticks": self.loop.ticks,
             "samples": self.counters.samples,
             "predicted_samples": self.counters.predicted_samples,
@@ -615,7 +622,13 @@ class ControlService:
 
     def _frame(self, t: float, out: TickOutput, ref: Reference, command: Command) -> dict[str, Any]:
         x = out.x_used
-        e_track = (ref.x_r - x[0], ref.y_r - x[1], wrap_angle(ref.theta_r - x[2]))
+        # the tracking error the controller acts on: the reference and the state estimate of
+        # the same instant (t_used: the sample's, or the command's action instant) in the
+        # timed schemes, the reference of now against x_used otherwise
+        r = out.ref_used or ref
+        e_track = (r.x_r - x[0], r.y_r - x[1], wrap_angle(r.theta_r - x[2]))
+        now = self.loop.last_deadline - self._clock_offset
+        t_used = out.t_used - now
         ctrl = self.engine.controllers[self.engine.active]
         capture = self._link_capture  # the newest 10 Hz capture's scalars
         link: Mapping[str, Any] = {} if capture is None else capture.scalars
@@ -630,12 +643,15 @@ class ControlService:
             "e_ident": rounded(out.ident_error),
             "ref": rounded((ref.x_r, ref.y_r, ref.theta_r, ref.v_r, ref.omega_r)),
             "e_track": rounded(e_track),
+            "ref_used": rounded((r.x_r, r.y_r, r.theta_r, r.v_r, r.omega_r)),
+            "t_used": None if t_used != t_used else round(t_used, 6),
             "chi2_ref": rounded(getattr(ctrl, "chi2_ref", (np.nan, np.nan))),
             "u": rounded(command.u),
             "saturated": command.saturated,
             "lost": out.sample is None,
             "horizon": out.horizon,
             "delay_ticks": out.delay_ticks,
+            "action_lag_s": None if out.action_lag_s is None else round(out.action_lag_s, 6),
             "link": {
                 "state": str(self.link.monitor.state),
                 "rtt_s": link.get("rtt_last_s"),

@@ -1,0 +1,108 @@
+"""Time-consistent control over the real UDP link (docs/method.md §6.6, docs/link.md §1.1):
+the service and the emulator as processes on loopback, an asymmetric delayed lossy link, the
+tracking error measured against the emulator's true pose (ground truth no packet carries)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import websockets
+
+from support import Emulator, emulator, service, start_running
+
+pytestmark = pytest.mark.integration
+
+DOWN_MS, UP_MS, LOSS = 20.0, 6.0, 0.05
+RUN_S, SCORE_FROM_S = 20.0, 3.0
+
+
+def _frames(url: str, seconds: float) -> list[dict[str, Any]]:
+    async def run() -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        async with websockets.connect(url.replace("http", "ws") + "/ws/telemetry?rate=0") as ws:
+            await ws.recv()
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                out.extend(json.loads(await asyncio.wait_for(ws.recv(), 2))["frames"])
+        return out
+
+    return asyncio.run(run())
+
+
+def _truth(emu: Emulator, since: float) -> tuple[np.ndarray, float]:
+    rows: list[list[float]] = []
+    while True:
+        reply = emu.control({"cmd": "truth", "since": since})
+        rows += reply["rows"]
+        if not reply["more"]:
+            return np.array(rows), float(reply["clock_origin_s"])
+        since = rows[-1][0]
+
+
+def _rmse(truth: np.ndarray, t_svc: np.ndarray, frames: list[dict[str, Any]]) -> np.ndarray:
+    """RMS of the reference at service time t_svc (interpolated between ticks) minus the
+    true pose, per axis."""
+    t = np.array([f["t"] for f in frames])
+    ref = np.array([f["ref"][:3] for f in frames])
+    keep = (t_svc >= t[0]) & (t_svc <= t[-1])
+    r = np.column_stack([np.interp(t_svc[keep], t, ref[:, j]) for j in range(3)])
+    e = r - truth[keep, 1:4]
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.sqrt((e**2).mean(axis=0))
+
+
+def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_1_mm(
+    tmp_path: Path,
+) -> None:
+    with (
+        emulator(
+            "--down-delay-ms", str(DOWN_MS), "--up-delay-ms", str(UP_MS),
+            "--down-loss", str(LOSS), "--up-loss", str(LOSS),
+        ) as emu,
+        service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", "--no-record") as svc,
+        svc.client() as c,
+    ):  # fmt: skip
+        start_running(c)
+        r = c.put("/api/reference", json={"mode": "profile", "profile": "figure_eight"})
+        assert r.status_code == 200, r.text
+        status = c.get("/api/status").json()
+        t_start = status["uptime_s"]
+        frames = _frames(svc.url, RUN_S)
+        link = c.get("/api/link").json()
+        c.post("/api/run", json={"action": "stop"})
+        truth, emu_origin = _truth(emu, 0.0)
+    assert status["scheme"] == "action_time"
+    running = [f for f in frames if f["state"] == "RUNNING"]
+    assert len(running) == len(frames), "the run left RUNNING"
+    svc_origin = status["clock_origin_s"]
+    # robot time sigma is monotonic - emu_origin: theta (robot - laptop) = -emu_origin
+    theta_true = -emu_origin
+    theta_est = link["clock"]["offset_s"]
+    # the estimate assumes a symmetric link: off by (d_up - d_down) / 2 = -7 ms here, which
+    # no exchange of timestamps can observe (docs/link.md §1.1)
+    bias = (UP_MS - DOWN_MS) / 2 * 1e-3
+    assert abs(theta_est - theta_true - bias) < 0.5e-3, (theta_est - theta_true, bias)
+    d_up, d_down = link["delay_s"]["up"], link["delay_s"]["down"]
+    assert abs((d_up + d_down) - (UP_MS + DOWN_MS) * 1e-3) < 4e-3, (d_up, d_down)
+    scored = truth[truth[:, 0] + emu_origin - svc_origin >= t_start + SCORE_FROM_S]
+    # ground truth on the laptop's clock: the true pose at real time tau against the
+    # reference of tau
+    on_laptop = _rmse(scored, scored[:, 0] + emu_origin - svc_origin, running)
+    # and in the service's own time frame: the robot's time mapped by the clock estimate,
+    # which is what the controller can align to (the unobservable asymmetry left out)
+    on_robot = _rmse(scored, scored[:, 0] - theta_est - svc_origin, running)
+    print(
+        f"true-pose tracking RMSE: laptop clock x {on_laptop[0] * 1e3:.3f} mm, "
+        f"y {on_laptop[1] * 1e3:.3f} mm, theta {on_laptop[2] * 1e3:.2f} mrad; "
+        f"in the service's time frame x {on_robot[0] * 1e3:.3f} mm, "
+        f"y {on_robot[1] * 1e3:.3f} mm, theta {on_robot[2] * 1e3:.2f} mrad; "
+        f"clock offset error {(theta_est - theta_true) * 1e3:.2f} ms (bias {bias * 1e3:.1f}), "
+        f"delays up {d_up * 1e3:.1f} down {d_down * 1e3:.1f} ms"
+    )
+    assert (on_robot[:2] < 1e-3).all(), on_robot
