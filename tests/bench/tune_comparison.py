@@ -73,8 +73,11 @@ def settings_for(regime: str, controller: str, gains: Gains, st_best: Gains) -> 
         return replace(
             s,
             inverse_optimal=InverseOptimalGains(
-                P_v=gains["P_v"] * np.eye(2), R_v=io.R_v, P_i=gains["P_i"] * np.eye(2),
-                R_i=io.R_i, i_max=io.i_max,
+                P_v=gains["P_v"] * np.eye(2),
+                R_v=io.R_v,
+                P_i=gains["P_i"] * np.eye(2),
+                R_i=io.R_i,
+                i_max=io.i_max,
             ),
         )
     if controller == "super_twisting":
@@ -84,7 +87,10 @@ def settings_for(regime: str, controller: str, gains: Gains, st_best: Gains) -> 
         s,
         super_twisting=SuperTwistingGains(**st_best) if st_best else s.super_twisting,
         super_twisting_kinematic=SuperTwistingKinematicGains(
-            k1_v=0.1 * a, k2_v=0.1 * b, k1_w=0.5 * a, k2_w=0.5 * b,
+            k1_v=0.1 * a,
+            k2_v=0.1 * b,
+            k1_w=0.5 * a,
+            k2_w=0.5 * b,
             k_lat=gains.get("k_lat", 10.0),
         ),
     )
@@ -150,8 +156,13 @@ def print_table(title: str, rows: list[dict[str, Any]]) -> None:
     print("  ".join(f"{h:>9}" for h in (*keys, "x mm", "y mm", "th mrad", "chatter", "J")))
     for r in sorted(rows, key=lambda r: r["J"]):
         cells = [_g(r["gains"][k]) for k in keys]
-        cells += [f"{r['x'] * 1e3:.4f}", f"{r['y'] * 1e3:.4f}", f"{r['theta'] * 1e3:.4f}",
-                  f"{100 * r['chattering']:.2f}%", f"{r['J']:.4f}"]
+        cells += [
+            f"{r['x'] * 1e3:.4f}",
+            f"{r['y'] * 1e3:.4f}",
+            f"{r['theta'] * 1e3:.4f}",
+            f"{100 * r['chattering']:.2f}%",
+            f"{r['J']:.4f}",
+        ]
         print("  ".join(f"{c:>9}" for c in cells))
 
 
@@ -169,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
             st_best: Gains = {}
             for ctrl in ("inverse_optimal", "super_twisting", "super_twisting_kinematic"):
                 names = list(GRIDS[ctrl])
-                grid = [dict(zip(names, p, strict=True)) for p in itertools.product(*GRIDS[ctrl].values())]
+                grid = [
+                    dict(zip(names, p, strict=True))
+                    for p in itertools.product(*GRIDS[ctrl].values())
+                ]
                 rows = run_grid(pool, regime, ctrl, grid, st_best)
                 print_table(f"{regime}: {ctrl}", rows)
                 best = min(rows, key=lambda r: r["J"])

@@ -102,7 +102,9 @@ def test_the_predictor_rhonn_predicts_ten_and_thirty_steps_where_fixed_weights_d
             ident.observe(xs[j])
             if j * T >= 3.0 and j % 20 == 0:
                 for h in err:
-                    err[h].append(roll_forward(ident, xs[j], list(us[j : j + h]))[3:] - xs[j + h, 3:])
+                    err[h].append(
+                        roll_forward(ident, xs[j], list(us[j : j + h]))[3:] - xs[j + h, 3:]
+                    )
         out[learned] = {h: np.sqrt(np.mean(np.square(e), axis=0)) for h, e in err.items()}
     fixed, lrn = out[None], out[LEARNED_INPUT_GAINS]
     print({h: (fixed[h].round(3).tolist(), lrn[h].round(3).tolist()) for h in (1, 10, 30)})

@@ -127,5 +127,7 @@ class SuperTwistingKinematicGains:
             ("k_lat", 1e3),
         ):
             object.__setattr__(
-                self, name, _positive(f"super_twisting_kinematic.{name}", getattr(self, name), upper)
+                self,
+                name,
+                _positive(f"super_twisting_kinematic.{name}", getattr(self, name), upper),
             )

@@ -13,9 +13,9 @@ For v_r > 0 the error dynamics give d e_x/dt = omega e_y - v + v_r cos(e_theta) 
 d e_y/dt ~ v_r e_theta, so on s_w = 0 the lateral error decays as exp(-k_lat v_r t).
 Each gets the discrete super-twisting of eq. 20-21, around the reference's feedforward:
 
-    v_c = v_r cos(e_theta) + k1_v |s_v|^(1/2) sign(s_v) + nu_v,  nu_v(k+1) = nu_v(k) + T k2_v sign(s_v)
-    w_c = omega_r          + k1_w |s_w|^(1/2) sign(s_w) + nu_w,  nu_w(k+1) = nu_w(k) + T k2_w sign(s_w)
-                                                                                     (eq. 29)
+    v_c = v_r cos(e_theta) + k1_v |s_v|^(1/2) sign(s_v) + nu_v
+    w_c = omega_r          + k1_w |s_w|^(1/2) sign(s_w) + nu_w                  (eq. 29)
+    nu_v(k+1) = nu_v(k) + T k2_v sign(s_v),   nu_w(k+1) = nu_w(k) + T k2_w sign(s_w)
 
 then the sprocket references (eq. 17), and the seven-state adaptation: the speed loops of
 :class:`~hd2ctl.control.super_twisting.SuperTwistingController` turn them into voltages. Like

@@ -65,6 +65,20 @@ class Scenario:
     reference_limits: ReferenceLimits = field(default_factory=ReferenceLimits)
     seed: int = 0
     description: str = ""
+    # every this many ticks, keep the identifiers' weights with the newest sample (0: never),
+    # for the multi-step prediction error (experiments/prediction.py)
+    probe_every: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Probe:
+    """The identifier's (and the predictor's) weights at a tick, with the newest sample."""
+
+    tick: int
+    sample_seq: int  # the robot's sample index of ``sample``
+    sample: FloatArray
+    weights: FloatArray
+    predictor_weights: FloatArray | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,8 +95,9 @@ class Trace:
     u: FloatArray  # the commands sent
     u_applied: FloatArray  # the voltages the robot applied over [k, k+1]
     lost: FloatArray  # 1 when no sample arrived at tick k
-    horizon: FloatArray  # commands rolled over to predict the present
+    horizon: FloatArray  # periods the state was advanced over
     chi2_ref: FloatArray  # desired sprocket speeds
+    probes: tuple[Probe, ...] = ()
 
 
 def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Trace:
@@ -132,6 +147,8 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     uplink: deque[tuple[int, int, FloatArray]] = deque()  # commands in flight
     held_seq, held_u, last_rx = -1, np.zeros(2), 0
     applied_seq, u_applied = -1, np.zeros(2)  # what the robot applied over [k-1, k]
+    probes: list[Probe] = []
+    newest: tuple[int, FloatArray] | None = None
     for k in range(n):
         # robot: sample and send
         x_true = plant.x
@@ -150,6 +167,9 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         samples = []
         while downlink and downlink[0][0] <= k:
             samples.append(downlink.popleft()[1])
+        for m in samples:
+            if newest is None or m.seq > newest[0]:
+                newest = (m.seq, np.array(m.x))
         reference = refgen.next()
         out = engine.tick(samples, reference, now=k * sc.T)
         if not (up_rng.random() < sc.loss_up):
@@ -185,8 +205,14 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         tr["lost"][k] = 0.0 if out.measured else 1.0
         tr["horizon"][k] = out.horizon
         tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
+        if sc.probe_every and k % sc.probe_every == 0 and newest is not None:
+            pred = engine.predictor
+            probes.append(
+                Probe(k, newest[0], newest[1], engine.identifier.weights,
+                      None if pred is None else pred.weights)
+            )  # fmt: skip
         if progress is not None and (k + 1) % 500 == 0:
             progress(500)
     if progress is not None:
         progress(n % 500)
-    return Trace(t=np.arange(n, dtype=np.float64) * sc.T, **tr)
+    return Trace(t=np.arange(n, dtype=np.float64) * sc.T, probes=tuple(probes), **tr)

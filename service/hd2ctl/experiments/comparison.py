@@ -28,17 +28,10 @@ from typing import Any, Final
 
 import numpy as np
 
-from hd2ctl.control.gains import (
-    InverseOptimalGains,
-    KinematicGains,
-    SuperTwistingGains,
-    SuperTwistingKinematicGains,
-)
 from hd2ctl.experiments.closed_loop import ControllerSettings, Scenario, Trace
 from hd2ctl.experiments.metrics import tracking_rmse
-from hd2ctl.experiments.scenarios import COMPARISON_PROFILE
+from hd2ctl.experiments.scenarios import COMPARISON_PROFILE, TUNED, TUNED_REALTIME
 from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
-from hd2ctl.runtime.engine import DEFAULT_SCHEME
 
 CONTROLLERS: Final = ("inverse_optimal", "super_twisting", "super_twisting_kinematic")
 REGIMES: Final = ("noise_free", "realtime")
@@ -46,25 +39,11 @@ DURATION_S: Final = 20.0
 TRANSIENT_S: Final = 3.0
 DEFAULT_SEEDS: Final = tuple(range(10))
 
-_KINEMATIC = KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0)
-
-TUNED_BY_REGIME: dict[str, ControllerSettings] = {
-    # the grid bests of tests/bench/tune_comparison.py (docs/results.md, "Tuning"), each
-    # controller on its own gains, on the tuning seeds 100-102 (not the seeds reported)
-    "noise_free": ControllerSettings(
-        kinematic=_KINEMATIC,
-        inverse_optimal=InverseOptimalGains(P_v=1e7 * np.eye(2), P_i=1e6 * np.eye(2)),
-        super_twisting=SuperTwistingGains(k1=2.0, k2=50.0),
-        super_twisting_kinematic=SuperTwistingKinematicGains(0.1, 0.1, 0.5, 0.5, 10.0),
-    ),
-    "realtime": ControllerSettings(
-        kinematic=_KINEMATIC,
-        inverse_optimal=InverseOptimalGains(P_v=1e7 * np.eye(2), P_i=1e6 * np.eye(2)),
-        super_twisting=SuperTwistingGains(k1=2.0, k2=50.0),
-        super_twisting_kinematic=SuperTwistingKinematicGains(0.1, 0.1, 0.5, 0.5, 10.0),
-        scheme=DEFAULT_SCHEME.value,
-    ),
+TUNED_BY_REGIME: Final[dict[str, ControllerSettings]] = {
+    "noise_free": TUNED,
+    "realtime": TUNED_REALTIME,
 }
+"""Each regime's settings: the grid bests of tests/bench/tune_comparison.py (scenarios.py)."""
 
 
 def regime_scenario(
@@ -99,7 +78,9 @@ def regime_scenario(
             delay_down=1,
             loss_up=0.05,
             loss_down=0.05,
-            parameter_change=ParameterChange(10.0, replace(plant, m=plant.m * 1.4, d=plant.d * 1.5)),
+            parameter_change=ParameterChange(
+                10.0, replace(plant, m=plant.m * 1.4, d=plant.d * 1.5)
+            ),
             description="T = 3 ms, HD2 sensors, 1 + 1 tick delay, 5 % loss each way, "
             "+40 % mass and +50 % friction at 10 s",
             **common,  # type: ignore[arg-type]
@@ -107,9 +88,7 @@ def regime_scenario(
     raise ValueError(f"unknown regime {regime!r} (known: {', '.join(REGIMES)})")
 
 
-def comparison_scenarios(
-    seeds: Sequence[int], plant: PlantParams | None = None
-) -> list[Scenario]:
+def comparison_scenarios(seeds: Sequence[int], plant: PlantParams | None = None) -> list[Scenario]:
     return [
         regime_scenario(regime, ctrl, seed, plant=plant)
         for regime in REGIMES
@@ -141,6 +120,20 @@ def run_figures(sc: Scenario, tr: Trace) -> dict[str, float]:
     }
 
 
+def regime_of(sc: Scenario) -> str:
+    """The regime of a scenario made by :func:`regime_scenario`."""
+    for regime in REGIMES:
+        if sc.name.startswith(f"multiseed_{regime}_"):
+            return regime
+    raise ValueError(f"{sc.name!r} is not a run of the comparison over seeds")
+
+
+def comparison_row(sc: Scenario, tr: Trace) -> dict[str, Any]:
+    """One run of the comparison: its regime, controller, seed and figures (SI units)."""
+    return {"regime": regime_of(sc), "controller": sc.controller, "seed": sc.seed,
+            **run_figures(sc, tr)}  # fmt: skip
+
+
 FIGURES: Final = ("x", "y", "theta", "x_whole", "y_whole", "theta_whole", "rms_du", "tv_u_per_s")
 
 
@@ -155,14 +148,16 @@ def _stats(values: Iterable[float]) -> dict[str, float | None]:
     }
 
 
-def summarise(
-    rows: Sequence[Mapping[str, Any]], seeds: Sequence[int]
-) -> dict[str, Any]:
+def summarise(rows: Sequence[Mapping[str, Any]], seeds: Sequence[int]) -> dict[str, Any]:
     """results.json "comparison_multiseed": per regime and controller, each figure's median
     and 10th / 90th percentiles over the seeds; ``rows`` are {"regime", "controller",
     "seed", **run_figures}."""
-    out: dict[str, Any] = {"seeds": list(seeds), "duration_s": DURATION_S,
-                           "transient_s": TRANSIENT_S, "regimes": {}}
+    out: dict[str, Any] = {
+        "seeds": list(seeds),
+        "duration_s": DURATION_S,
+        "transient_s": TRANSIENT_S,
+        "regimes": {},
+    }
     for regime in REGIMES:
         per: dict[str, Any] = {}
         for ctrl in CONTROLLERS:

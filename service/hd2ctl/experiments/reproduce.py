@@ -29,7 +29,7 @@ import queue
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Final, TextIO
 
@@ -37,12 +37,14 @@ import numpy as np
 
 import hd2ctl
 from hd2ctl.experiments.closed_loop import Scenario, Trace, simulate
+from hd2ctl.experiments.comparison import comparison_row, comparison_scenarios, summarise
 from hd2ctl.experiments.metrics import (
     identification_range,
     identification_rmse,
     max_abs_u,
     tracking_rmse,
 )
+from hd2ctl.experiments.prediction import prediction_rmse
 from hd2ctl.experiments.scenarios import paper_scenarios
 from hd2ctl.experiments.sweep import sweep_figure, sweep_row, sweep_scenarios, sweep_table
 from hd2ctl.robot.plant import PlantParams
@@ -134,6 +136,7 @@ def scenario_summary(sc: Scenario, tr: Trace, wall_time_s: float) -> dict[str, A
     ident = identification_rmse(tr, sc.transient)
     rng = identification_range(tr, sc.transient)
     relative = {k: ident[k] / rng[k] if rng[k] > 0 else math.nan for k in ident}
+    steps = prediction_rmse(sc, tr) if tr.probes else {}
     return {
         "controller": sc.controller,
         "description": sc.description,
@@ -147,6 +150,11 @@ def scenario_summary(sc: Scenario, tr: Trace, wall_time_s: float) -> dict[str, A
         "identification_rmse": _clean(ident),
         "identification_range": _clean(rng),
         "identification_rmse_relative": _clean(relative),
+        # parallel-model error over 1, 10, 30 periods (speeds and currents): the identifier
+        # the controllers design on, and the action-time scheme's predictor
+        "identification_rmse_steps": {
+            model: {h: _clean(v) for h, v in by_h.items()} for model, by_h in steps.items()
+        },
         "max_abs_u": max_abs_u(tr),
         "u_limit": sc.settings.u_limit,
         "lost_fraction": float(np.mean(tr.lost)),
@@ -293,12 +301,19 @@ def machine_info() -> dict[str, Any]:
 SWEEP: Final = "delay_sweep"  # the name --only knows the sweep by
 
 
+MULTISEED: Final = "comparison_multiseed"  # the name --only knows the comparison over seeds by
+
+
 def select_scenarios(plant: PlantParams, seed: int, only: Sequence[str] = ()) -> list[Scenario]:
     """The paper's scenarios on ``plant``, or those named in ``only`` (ValueError if unknown;
-    ``delay_sweep`` names the sweep, run separately)."""
-    scenarios = paper_scenarios(plant, seed)
+    ``delay_sweep`` and ``comparison_multiseed`` name the sweep and the comparison over
+    seeds, run separately). Each keeps its identifiers' weights every 50 ms for the
+    multi-step prediction error."""
+    scenarios = [
+        replace(sc, probe_every=max(1, round(0.05 / sc.T))) for sc in paper_scenarios(plant, seed)
+    ]
     by_name = {sc.name: sc for sc in scenarios}
-    unknown = [name for name in only if name not in by_name and name != SWEEP]
+    unknown = [name for name in only if name not in by_name and name not in (SWEEP, MULTISEED)]
     if unknown:
         raise ValueError(f"unknown scenario {unknown[0]!r} (known: {', '.join(by_name)})")
     if not only:
@@ -314,6 +329,7 @@ def reproduce(
     only: Sequence[str] = (),
     figures: bool = True,
     sweep: bool = True,
+    seeds: int = 10,
     jobs: int = 2,
     progress: TextIO | None = sys.stderr,
     command: str = "",
@@ -327,6 +343,9 @@ def reproduce(
     scenarios = select_scenarios(plant, seed, only)
     with_sweep = sweep and (not only or SWEEP in only)
     sweep_list = sweep_scenarios(plant, seed) if with_sweep else []
+    with_multi = seeds > 0 and (not only or MULTISEED in only)
+    seed_list = list(range(seeds))
+    multi_list = comparison_scenarios(seed_list, plant) if with_multi else []
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures" if figures else None
     if fig_dir is not None:
@@ -340,6 +359,8 @@ def reproduce(
     )
     sweep_runs = run_scenarios(sweep_list, jobs=jobs, progress=progress) if sweep_list else []
     sweep_rows = [sweep_row(r.scenario, r.trace) for r in sweep_runs]
+    multi_runs = run_scenarios(multi_list, jobs=jobs, progress=progress) if multi_list else []
+    multi_rows = [comparison_row(r.scenario, r.trace) for r in multi_runs]
     figure_files = [name for run in runs for name in run.figures]
     if fig_dir is not None and sweep_rows:
         figure_files.append(sweep_figure(sweep_rows, fig_dir / "delay_sweep.png").name)
@@ -354,7 +375,7 @@ def reproduce(
             )
             figure_files.append(path.name)
     wall = time.perf_counter() - t0
-    sim_seconds = sum(sc.duration for sc in (*scenarios, *sweep_list))
+    sim_seconds = sum(sc.duration for sc in (*scenarios, *sweep_list, *multi_list))
     record: dict[str, Any] = {
         "version": hd2ctl.__version__,
         "command": command,
@@ -365,7 +386,7 @@ def reproduce(
         "machine": machine_info(),
         "wall_time_s": wall,
         "simulated_s": sim_seconds,
-        "ticks": sum(len(run.trace.t) for run in (*runs, *sweep_runs)),
+        "ticks": sum(len(run.trace.t) for run in (*runs, *sweep_runs, *multi_runs)),
         "speed": sim_seconds / wall,
         "scenarios": {
             run.scenario.name: {
@@ -378,6 +399,9 @@ def reproduce(
     }
     if sweep_rows:
         record["delay_sweep"] = sweep_rows
+    if multi_rows:
+        record[MULTISEED] = summarise(multi_rows, seed_list)
+        record[MULTISEED]["runs"] = multi_rows
     (out / "results.json").write_text(
         json.dumps(record, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )
@@ -493,6 +517,54 @@ def comparison_table(io: Mapping[str, Any], st: Mapping[str, Any]) -> str:
     return _table(["", "inverse optimal", "super-twisting", "ratio IO / ST"], rows)
 
 
+def _spread(f: Mapping[str, float | None], scale: float) -> str:
+    med, lo, hi = f["median"], f["p10"], f["p90"]
+    if med is None or lo is None or hi is None:
+        return "n/a"
+    return f"{med * scale:.3g} [{lo * scale:.3g}, {hi * scale:.3g}]"
+
+
+def multiseed_markdown(multi: Mapping[str, Any]) -> list[str]:
+    """The comparison over seeds: per regime, median [p10, p90] of each figure."""
+    seeds = multi["seeds"]
+    parts = [
+        f"## The comparison over {len(seeds)} seeds",
+        "",
+        f"Seeds {seeds[0]}-{seeds[-1]}, {multi['duration_s']:g} s of the comparison's "
+        f"references, tracking after {multi['transient_s']:g} s and over the whole run; "
+        "median [10th, 90th percentile] over the seeds. Effort: RMS of the command's step "
+        "and its total variation per second, after the transient.",
+        "",
+    ]
+    header = [
+        "controller",
+        "x (mm)",
+        "y (mm)",
+        "theta (mrad)",
+        "x whole (mm)",
+        "theta whole (mrad)",
+        "RMS du (V)",
+        "TV u (V/s)",
+    ]
+    for regime, per in multi["regimes"].items():
+        rows = []
+        for ctrl, f in per.items():
+            rows.append(
+                [
+                    ctrl,
+                    _spread(f["x"], 1e3),
+                    _spread(f["y"], 1e3),
+                    _spread(f["theta"], 1e3),
+                    _spread(f["x_whole"], 1e3),
+                    _spread(f["theta_whole"], 1e3),
+                    _spread(f["rms_du"], 1.0),
+                    _spread(f["tv_u_per_s"], 1.0),
+                ]
+            )
+        parts += [f"### {regime}", "", _table(header, rows), ""]
+    return parts
+
+
 def render_markdown(record: Mapping[str, Any]) -> str:
     """results.md: the run, then the tracking, identification and comparison tables."""
     sc = record["scenarios"]
@@ -537,11 +609,14 @@ def render_markdown(record: Mapping[str, Any]) -> str:
         parts += [
             "## Delay and loss sweep (T = 3 ms)",
             "",
-            "Tracking RMSE after the transient; schemes as in docs/results.md.",
+            "Tracking RMSE after the transient, x / y (mm) / theta (mrad) of the real robot "
+            "against the reference robot; schemes as in docs/results.md.",
             "",
             sweep_table(record["delay_sweep"]),
             "",
         ]
+    if record.get(MULTISEED):
+        parts += multiseed_markdown(record[MULTISEED])
     parts += ["## Scenarios", ""]
     parts += [f"- `{name}`: {s['description']}" for name, s in sc.items()]
     units = ", ".join(f"{n} in {u}" for n, u in zip(STATE_NAMES, STATE_UNITS, strict=True))

@@ -51,7 +51,15 @@ def add_reproduce_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
-        "--no-sweep", action="store_true", help="skip the delay and loss sweep (36 short runs)"
+        "--no-sweep", action="store_true", help="skip the delay and loss sweep (60 short runs)"
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=10,
+        metavar="N",
+        help="seeds of the comparison over seeds, 0 .. N-1 (default 10; 0 skips it: three "
+        "controllers in two regimes, 20 s each)",
     )
     p.add_argument(
         "--jobs",
@@ -84,6 +92,8 @@ def run_reproduce(args: argparse.Namespace) -> int:
             return _error(f"--plant {args.plant}: not a UTF-8 text file")
     if args.jobs < 1:
         return _error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.seeds < 0:
+        return _error(f"--seeds must be >= 0, got {args.seeds}")
     try:
         select_scenarios(plant, args.seed, args.only)
     except ValueError as exc:
@@ -96,6 +106,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         only=args.only,
         figures=not args.no_figures,
         sweep=not args.no_sweep,
+        seeds=args.seeds,
         jobs=args.jobs,
         progress=sys.stderr,
         command=" ".join(["hd2ctl", *map(shlex.quote, sys.argv[1:])]),
@@ -108,6 +119,16 @@ def run_reproduce(args: argparse.Namespace) -> int:
             for k, v in tr.items()
         )
         print(f"  {name:<28} tracking RMSE {cells}  ({s['speed']:.1f} sim s / wall s)")
+    multi = record.get("comparison_multiseed")
+    if multi:
+        print(f"comparison over {len(multi['seeds'])} seeds (median x / y mm, theta mrad):")
+        for regime, per in multi["regimes"].items():
+            cells = "; ".join(
+                f"{c} {f['x']['median'] * 1e3:.3g} / {f['y']['median'] * 1e3:.3g} / "
+                f"{f['theta']['median'] * 1e3:.3g}"
+                for c, f in per.items()
+            )
+            print(f"  {regime}: {cells}")
     print(f"wrote {args.out / 'results.json'}, {args.out / 'results.md'}", end="")
     print(
         f", {len(record['figures'])} figures in {args.out / 'figures'}" if record["figures"] else ""

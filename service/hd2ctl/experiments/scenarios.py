@@ -10,21 +10,31 @@ from dataclasses import replace
 
 import numpy as np
 
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.gains import (
+    InverseOptimalGains,
+    KinematicGains,
+    SuperTwistingGains,
+    SuperTwistingKinematicGains,
+)
 from hd2ctl.control.reference import FigureEight, PiecewiseLinear, Sinusoid, Steps
 from hd2ctl.experiments.closed_loop import ControllerSettings, Scenario
 from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 
-# The grid bests of tests/bench/tune_controllers.py (docs/results.md, "Tuning"): each
-# controller's own gains tuned on its own on the comparison run; one kinematic set, within
-# 1 % of either controller's own best, serves both.
+# The grid bests of tests/bench/tune_comparison.py (docs/results.md, "Tuning"), per regime:
+# each controller's own gains tuned on their own, on the tuning seeds; one kinematic set
+# serves the inverse optimal and the super-twisting controllers. TUNED is the noise-free
+# regime's (T = 1 ms) and the service's defaults; TUNED_REALTIME the real-time regime's.
 TUNED = ControllerSettings(
     kinematic=KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0),
     inverse_optimal=InverseOptimalGains(
         P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
     ),
     super_twisting=SuperTwistingGains(k1=2.0, k2=50.0),
+    super_twisting_kinematic=SuperTwistingKinematicGains(
+        k1_v=0.1, k2_v=0.1, k1_w=0.5, k2_w=0.5, k_lat=10.0
+    ),
 )
+TUNED_REALTIME = replace(TUNED)
 
 SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)
 COMPARISON_PROFILE = PiecewiseLinear(
@@ -53,7 +63,7 @@ def paper_scenarios(plant: PlantParams, seed: int) -> list[Scenario]:
         T=3e-3,
         duration=20.0,
         plant=plant,
-        settings=TUNED,
+        settings=TUNED_REALTIME,
         sensor=SensorModel.hd2_like(),
         delay_up=1,
         delay_down=1,

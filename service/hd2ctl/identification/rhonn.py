@@ -105,6 +105,49 @@ def _evaluate(
         drift[i] = acc
 
 
+@kernel
+def _advance(
+    x: FloatArray,
+    volts: FloatArray,
+    r: float,
+    R: float,
+    T: float,
+    beta: FloatArray,
+    ia: IntArray,
+    ib: IntArray,
+    ic: IntArray,
+    W: FloatArray,
+    G_const: FloatArray,
+    G_cos: FloatArray,
+    G_sin: FloatArray,
+    lrn: IntArray,
+    fac: FloatArray,
+    Z: FloatArray,
+    f: FloatArray,
+    G: FloatArray,
+    drift: FloatArray,
+) -> None:
+    """x (7,) advanced in place over one period per row of volts (n, 2) (eq. 25-27): the
+    speeds and currents by the identified model (eq. 4 at x, the voltages as input), the
+    pose by the geometry at the mean of each period's start and end sprocket speeds."""
+    n_x = x.shape[0]
+    for step in range(volts.shape[0]):
+        _evaluate(x, beta, ia, ib, ic, W, G_const, G_cos, G_sin, lrn, fac, Z, f, G, drift)
+        u0, u1 = volts[step, 0], volts[step, 1]
+        v1_old, v2_old = x[3], x[4]
+        for i in range(3, n_x):  # eq. 4: drift + G_u u, speeds and currents only
+            x[i] = drift[i] + G[i, n_x] * u0 + G[i, n_x + 1] * u1
+        v1, v2 = 0.5 * (v1_old + x[3]), 0.5 * (v2_old + x[4])
+        v = 0.5 * r * (v1 + v2)  # eq. 25
+        w = 0.5 * r * (v1 - v2) / R
+        half = 0.5 * w * T  # eq. 14: the exact arc over T
+        chord = v * T * (np.sin(half) / half if half != 0.0 else 1.0)
+        mid = x[2] + half
+        x[0] += chord * np.cos(mid)
+        x[1] += chord * np.sin(mid)
+        x[2] += w * T
+
+
 @dataclass(frozen=True, slots=True)
 class Term:
     """One high-order term: x_linear * prod_j S(x_j) over ``sigmoids`` (eq. 7).
@@ -522,6 +565,23 @@ class RhonnIdentifier:
         """
         xd = np.array(x, dtype=np.float64).reshape(N_STATES)
         return self._evaluate_at(xd)[1]
+
+    def advance(
+        self, x: npt.ArrayLike, volts: npt.ArrayLike, geometry: Geometry, T: float
+    ) -> FloatArray:
+        """x advanced over one period per row of ``volts`` (n, 2), in one compiled call: the
+        speeds and currents by this model, the pose by the geometry (eq. 25-27); no side
+        effects (the weights and the training state are untouched)."""
+        out = np.array(x, dtype=np.float64).reshape(N_STATES)
+        u = np.asarray(volts, dtype=np.float64).reshape(-1, N_INPUTS)
+        n, L = self._mask.shape
+        a, b, c = self._idx
+        _advance(
+            out, u, geometry.r, geometry.R, T, self._beta, a, b, c, self._ekf.W,
+            self._G_const, self._G_cos, self._G_sin, self._learned, self._factors,
+            np.empty((n, L)), np.empty(n), np.empty(self._G_const.shape), np.empty(n),
+        )  # fmt: skip
+        return out
 
     def predict(self, u: npt.ArrayLike) -> FloatArray:
         """xhat(k+1) for the input u(k) that is being applied (eq. 4); kept for training."""

@@ -47,9 +47,7 @@ from hd2ctl.runtime.timing import (
     advance_pose,
 )
 from hd2ctl.types import (
-    CURRENTS,
     N_STATES,
-    SPEEDS,
     THETA,
     V1,
     V2,
@@ -218,21 +216,18 @@ def advance_state(
 
     With an identifier, the speeds and currents follow the identified model under those
     voltages, and the pose follows the geometry at the mean of each period's start and end
-    sprocket speeds (exact for speeds that change linearly over a period). Without one, the
-    speeds and currents stay as sampled and the pose moves at the sampled speeds.
+    sprocket speeds (exact for speeds that change linearly over a period):
+    :meth:`RhonnIdentifier.advance`, one compiled call. Without one, the speeds and currents
+    stay as sampled and the pose moves at the sampled speeds.
     """
+    if identifier is not None:
+        return identifier.advance(x, voltages, geometry, T)
     out = np.array(x, dtype=np.float64)
-    px, py, pth = float(out[X]), float(out[Y]), float(out[THETA])
-    for u in voltages:
-        v1, v2 = float(out[V1]), float(out[V2])
-        if identifier is not None:
-            nxt = identifier.model_at(out).predict(np.array(u))
-            w1, w2 = float(nxt[V1]), float(nxt[V2])
-            out[SPEEDS] = nxt[SPEEDS]
-            out[CURRENTS] = nxt[CURRENTS]
-            v1, v2 = 0.5 * (v1 + w1), 0.5 * (v2 + w2)
-        px, py, pth = advance_pose(px, py, pth, v1, v2, geometry, T)
-        out[X], out[Y], out[THETA] = px, py, pth
+    px, py, pth = advance_pose(
+        float(out[X]), float(out[Y]), float(out[THETA]), float(out[V1]), float(out[V2]),
+        geometry, T * len(voltages),
+    )  # fmt: skip
+    out[X], out[Y], out[THETA] = px, py, pth
     return out
 
 
@@ -389,7 +384,9 @@ class ControlEngine:
     def _in_flight(self) -> list[FloatArray]:
         return [np.array(u) for _, u in self._sent.after(self._last_applied)]
 
-    def _present(self, now: float, reference: Reference) -> tuple[FloatArray, int, float, Reference]:
+    def _present(
+        self, now: float, reference: Reference
+    ) -> tuple[FloatArray, int, float, Reference]:
         """The state the controller acts on, the periods it was advanced over, its instant,
         and the reference of that instant."""
         x = self._x_newest

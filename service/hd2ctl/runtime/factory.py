@@ -26,6 +26,7 @@ from hd2ctl.runtime.engine import (
     SCHEMES,
     ControlEngine,
     PresentModel,
+    Scheme,
     StartPhase,
 )
 from hd2ctl.types import Controller, Geometry
@@ -83,21 +84,33 @@ def build_controllers(
     }
 
 
+def build_identifier(
+    geometry: Geometry, T: float, settings: ControllerSettings, *, seed: int
+) -> RhonnIdentifier:
+    """The RHONN the controllers design on: the paper's, with fixed input weights."""
+    return RhonnIdentifier(
+        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
+    )
+
+
+def build_predictor(
+    geometry: Geometry, T: float, settings: ControllerSettings, *, seed: int
+) -> RhonnIdentifier:
+    """The RHONN the action-time scheme advances the speeds and currents with: the same
+    structure with its input weights learned in LEARNED_INPUT_GAINS of their nominal
+    values (docs/method.md §2.3, §6.6)."""
+    return RhonnIdentifier(
+        default_structure(geometry, T, input_gains=LEARNED_INPUT_GAINS), settings.ekf, seed=seed
+    )
+
+
 def build_engine(
     geometry: Geometry, T: float, settings: ControllerSettings, controller: str, *, seed: int
 ) -> ControlEngine:
     """The laptop side, from the geometry, the sample time and the settings only."""
-    identifier = RhonnIdentifier(
-        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
-    )
+    identifier = build_identifier(geometry, T, settings, seed=seed)
     model = PresentModel(identifier)
-    predictor = (
-        RhonnIdentifier(
-            default_structure(geometry, T, input_gains=LEARNED_INPUT_GAINS), settings.ekf, seed=seed
-        )
-        if settings.scheme == "action_time"
-        else None
-    )
+    needs_predictor = settings.scheme == Scheme.ACTION_TIME.value
     return ControlEngine(
         identifier,
         build_controllers(geometry, T, settings, model),
@@ -106,8 +119,10 @@ def build_engine(
         scheme=settings.scheme,
         geometry=geometry,
         T=T,
-        predictor=predictor,
-        start=StartPhase(settings.start_ramp_s, min(settings.start_floor_v, settings.u_limit), settings.u_limit),
+        predictor=build_predictor(geometry, T, settings, seed=seed) if needs_predictor else None,
+        start=StartPhase(
+            settings.start_ramp_s, min(settings.start_floor_v, settings.u_limit), settings.u_limit
+        ),
     )
 
 
