@@ -28,7 +28,7 @@ export const CHART_SPECS = [
     { label: "u2", col: "u2", stroke: SECOND },
     { label: "saturated", col: "sat", stroke: THIRD, scale: "flag", width: 1 },
   ], axes: [{ label: "V" }, { scale: "flag", show: false }] },
-  { id: "e_track", title: "tracking error (reference − real)", series: [
+  { id: "e_track", title: "tracking error (reference − state, one instant)", note: true, series: [
     { label: "ex (m)", col: "ex", stroke: REAL },
     { label: "ey (m)", col: "ey", stroke: SECOND },
     { label: "eθ (rad)", col: "eth", stroke: THIRD, scale: "rad" },
@@ -131,6 +131,12 @@ export class ChartSet {
     card.dataset.chart = spec.id;
     grid.appendChild(card);
     this._observer.observe(card);
+    if (spec.note) { // a line under the chart, set by the page (what the error is against)
+      const note = document.createElement("p");
+      note.className = "chart-note";
+      note.id = `note-${spec.id}`;
+      card.appendChild(note);
+    }
     const body = document.createElement("div");
     body.className = "plot";
     card.appendChild(body);

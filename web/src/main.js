@@ -101,6 +101,19 @@ function loop(now) {
 new ResizeObserver(() => { resizeDue = true; }).observe($("#charts"));
 
 // --- badges ---------------------------------------------------------------------------------
+/** What the frames' e_track is measured against (docs/method.md §6.6), from t_used: the
+ * instant of the state the controller acted on, in s from the tick (null: not placed). */
+function trackingBasis(tUsed) {
+  if (tUsed == null || !Number.isFinite(tUsed)) {
+    return "against the newest sample and the reference of now (no time alignment)";
+  }
+  const ms = Math.round(tUsed * 1e3);
+  if (ms > 0) {
+    return `state advanced to the command's action instant and the reference there (+${ms} ms)`;
+  }
+  return `newest sample and the reference of its instant (${ms} ms)`;
+}
+
 let shownState = "";
 function setStateBadge(state) {
   if (state === shownState) return;
@@ -133,6 +146,9 @@ function updateFrameBadges() {
   }
   const c = $("#controller-badge");
   if (c.textContent !== f.controller) c.textContent = f.controller;
+  const note = $("#note-e_track");
+  const basis = trackingBasis(f.t_used);
+  if (note && note.textContent !== basis) note.textContent = basis;
 }
 
 async function pollStatus() {

@@ -243,6 +243,11 @@ class RhonnStructure:
             fixed = " + ".join(
                 f"{c.weight:.4g}{' ' + c.trig + '(theta)' if c.trig else ''} "
                 f"{STATE_NAMES[c.index] if c.source == 'state' else 'u' + str(c.index + 1)}"
+                + (
+                    ""
+                    if c.learned is None
+                    else f" (learned in [{c.learned[0]:g}, {c.learned[1]:g}] of it)"
+                )
                 for c in nr.couplings
             )
             lines.append(f"{STATE_NAMES[nr.state]:>5}: z = [{z}]; fixed: {fixed or '-'}")

@@ -38,6 +38,7 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
+from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
 from hd2ctl.runtime.delay import DelayEstimator
 from hd2ctl.runtime.timing import (
@@ -298,6 +299,12 @@ class ControlEngine:
         if name != self._active:
             self.controllers[name].reset(self._u_last)
             self._active = name
+
+    def set_ekf_params(self, params: EkfParams) -> None:
+        """New training parameters for the identifier and the predictor; weights are kept."""
+        self.identifier.ekf.set_params(params)
+        if self.predictor is not None:
+            self.predictor.ekf.set_params(params)
 
     def reset_identifier(self) -> None:
         """Fresh weights; the next sample starts a new training history."""

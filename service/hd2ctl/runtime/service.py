@@ -567,7 +567,7 @@ class ControlService:
             elif isinstance(c, SuperTwistingController):
                 c.tracker.gains, c.gains = s.kinematic, s.super_twisting
         if g.ekf is not None:
-            self.engine.identifier.ekf.set_params(g.ekf)
+            self.engine.set_ekf_params(g.ekf)
         if g.delay is not None:
             self.engine.identifier.delay = g.delay
         if g.controller is not None:
