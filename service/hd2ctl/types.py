@@ -78,6 +78,7 @@ class Measurement:
     t_local: the instant the sample was taken on the laptop's clock, s: the robot's ``t``
     mapped by the link's clock-offset estimate (docs/link.md §1.1); NaN while no estimate
     exists. The offline simulation has one clock, so there it is ``t``.
+    t_arrival: when it arrived, on the laptop's clock, s (NaN: not known).
     """
 
     t: float
@@ -86,6 +87,7 @@ class Measurement:
     seq: int = 0
     applied_command_seq: int = -1
     t_local: float = math.nan
+    t_arrival: float = math.nan
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _frozen_array(self.x, (N_STATES,), "Measurement.x"))

@@ -161,6 +161,7 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
                 seq=k,
                 applied_command_seq=applied_seq,
                 t_local=k * sc.T,  # one clock for both sides here
+                t_arrival=(k + sc.delay_down) * sc.T,
             )
             downlink.append((k + sc.delay_down, meas))
         # laptop: one tick on what arrived

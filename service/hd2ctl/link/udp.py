@@ -109,7 +109,9 @@ def _now_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-def _measurement(packet: Packet, clock: ClockEstimate | None) -> Measurement | None:
+def _measurement(
+    packet: Packet, arrival: float, clock: ClockEstimate | None
+) -> Measurement | None:
     """The telemetry as a Measurement; ``t_local`` from the clock estimate (NaN: none yet)."""
     t = packet.payload
     if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
@@ -123,6 +125,7 @@ def _measurement(packet: Packet, clock: ClockEstimate | None) -> Measurement | N
         seq=t.sample_index,
         applied_command_seq=-1 if applied == NO_SEQ else applied,
         t_local=math.nan if clock is None else clock.to_local(t_robot),
+        t_arrival=arrival,
     )
 
 
@@ -169,7 +172,8 @@ class RobotLink:
         self._latest: Packet | None = None
         self._latest_arrival: float | None = None
         self._unread = False
-        self._pending: deque[Packet] = deque(maxlen=_PENDING_KEPT)  # new since read_all()
+        # new since read_all(), with their arrival (monotonic s)
+        self._pending: deque[tuple[Packet, float]] = deque(maxlen=_PENDING_KEPT)
         self._echo: tuple[int, int, int] | None = None  # (seq, timestamp_us, arrival_us)
         self._status_counts: dict[StatusFlags, int] = {f: 0 for f in StatusFlags}
         self._estop = False
@@ -354,7 +358,7 @@ class RobotLink:
             sent_s=header.timestamp_us * 1e-6,
         )
         if arrival is Arrival.NEW:
-            self._pending.append(packet)
+            self._pending.append((packet, now))
             self._latest = packet
             self._latest_arrival = now
             self._unread = True
@@ -387,7 +391,7 @@ class RobotLink:
         self._unread = False
         self.monitor.on_tick(now, fresh=bool(packets))
         clock = self.monitor.clock.estimate
-        return [m for m in (_measurement(p, clock) for p in packets) if m is not None]
+        return [m for m in (_measurement(p, t, clock) for p, t in packets) if m is not None]
 
     def write(self, command: Command) -> None:
         """Send ``command`` as one COMMAND packet; never blocks, never raises for a bad link.
