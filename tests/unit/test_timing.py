@@ -197,3 +197,15 @@ def test_action_time_tracks_a_21_ms_loop_within_a_quarter_millimetre() -> None:
     r = tracking_rmse(simulate(sc), sc.transient)
     # measured at 8 s, seed 0: x 0.17, y 0.17 mm, theta 0.19 mrad
     assert r["x"] < 0.4e-3 and r["y"] < 0.4e-3 and r["theta"] < 0.6e-3, r
+
+
+def test_a_new_run_forgets_the_references_held_before_it() -> None:
+    eng, rec = _engine("sample_time")
+    held = Reference(5.0, 5.0, 0.0, 0.0, 0.0)  # where an idle robot was told to stay
+    x = np.array([0.0, 0.0, 0.0, 5.0, 5.0, 0.5, 0.5])
+    for k in range(10):
+        eng.tick([], held, now=k * T, armed=False)
+    # armed: the first sample to arrive was taken two ticks before the run began
+    sample = Measurement(t=8 * T, x=x, seq=0, t_local=8 * T)
+    eng.tick([sample], _ref(0.0), now=10 * T)
+    assert rec.seen[-1][1] == _ref(0.0)  # the run's first reference, not the held one

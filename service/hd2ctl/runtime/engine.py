@@ -448,6 +448,10 @@ class ControlEngine:
         if now is None:
             now = self._ticks * (self.T if self.T is not None else 1.0)
         self._ticks += 1
+        if armed and self._armed_for == 0.0:
+            # a run starts: the references held before it (where the robot was told to stay)
+            # are not the run's, and a sample taken before it is compared with the first
+            self._refs.clear()
         self._refs.record(now, reference)
         horizon = 0
         t_used = math.nan
