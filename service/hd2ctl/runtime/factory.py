@@ -10,12 +10,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.gains import (
+    InverseOptimalGains,
+    KinematicGains,
+    SuperTwistingGains,
+    SuperTwistingKinematicGains,
+)
 from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.super_twisting import SuperTwistingController
+from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.identification.ekf import EkfParams
-from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
-from hd2ctl.runtime.engine import ControlEngine, PresentModel
+from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
+from hd2ctl.runtime.engine import (
+    DEFAULT_SCHEME,
+    SCHEMES,
+    ControlEngine,
+    PresentModel,
+    Scheme,
+    StartPhase,
+)
 from hd2ctl.types import Controller, Geometry
 
 
@@ -26,17 +39,25 @@ class ControllerSettings:
     kinematic: KinematicGains = field(default_factory=KinematicGains)
     inverse_optimal: InverseOptimalGains = field(default_factory=InverseOptimalGains)
     super_twisting: SuperTwistingGains = field(default_factory=SuperTwistingGains)
+    super_twisting_kinematic: SuperTwistingKinematicGains = field(
+        default_factory=SuperTwistingKinematicGains
+    )
     ekf: EkfParams = field(default_factory=EkfParams)
     u_limit: float = 24.0
     identifier_delay: int = 0
-    aligned: bool = True  # train on the pairs the telemetry reports (engine docstring)
-    compensate: bool = False  # act on the state predicted across the delay (issue 8)
+    scheme: str = DEFAULT_SCHEME.value  # how a tick meets the link's delay (engine docstring)
+    start_ramp_s: float = 0.5  # the start phase: the voltage limit ramps up over this long
+    start_floor_v: float = 2.0  # from this limit (docs/method.md §6.7)
+
+    def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
 
 
 def build_controllers(
     geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
 ) -> dict[str, Controller]:
-    """The two controllers with the settings; only geometry and T describe the robot."""
+    """The controllers with the settings; only geometry and T describe the robot."""
     return {
         "inverse_optimal": InverseOptimalController(
             geometry,
@@ -53,24 +74,55 @@ def build_controllers(
             gains=settings.super_twisting,
             u_limit=settings.u_limit,
         ),
+        "super_twisting_kinematic": SuperTwistingKinematicController(
+            geometry,
+            T,
+            gains=settings.super_twisting_kinematic,
+            inner=settings.super_twisting,
+            u_limit=settings.u_limit,
+        ),
     }
+
+
+def build_identifier(
+    geometry: Geometry, T: float, settings: ControllerSettings, *, seed: int
+) -> RhonnIdentifier:
+    """The RHONN the controllers design on: the paper's, with fixed input weights."""
+    return RhonnIdentifier(
+        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
+    )
+
+
+def build_predictor(
+    geometry: Geometry, T: float, settings: ControllerSettings, *, seed: int
+) -> RhonnIdentifier:
+    """The RHONN the action-time scheme advances the speeds and currents with: the same
+    structure with its input weights learned in LEARNED_INPUT_GAINS of their nominal
+    values (docs/method.md §2.3, §6.6)."""
+    return RhonnIdentifier(
+        default_structure(geometry, T, input_gains=LEARNED_INPUT_GAINS), settings.ekf, seed=seed
+    )
 
 
 def build_engine(
     geometry: Geometry, T: float, settings: ControllerSettings, controller: str, *, seed: int
 ) -> ControlEngine:
     """The laptop side, from the geometry, the sample time and the settings only."""
-    identifier = RhonnIdentifier(
-        default_structure(geometry, T), settings.ekf, delay=settings.identifier_delay, seed=seed
-    )
+    identifier = build_identifier(geometry, T, settings, seed=seed)
     model = PresentModel(identifier)
+    needs_predictor = settings.scheme == Scheme.ACTION_TIME.value
     return ControlEngine(
         identifier,
         build_controllers(geometry, T, settings, model),
         controller,
         model,
-        aligned=settings.aligned,
-        compensate=settings.compensate,
+        scheme=settings.scheme,
+        geometry=geometry,
+        T=T,
+        predictor=build_predictor(geometry, T, settings, seed=seed) if needs_predictor else None,
+        start=StartPhase(
+            settings.start_ramp_s, min(settings.start_floor_v, settings.u_limit), settings.u_limit
+        ),
     )
 
 
