@@ -4,7 +4,12 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/support.py
 
+import time
+
+import pytest
+
 from retries import RETRIES
+from support import install_as_deploy_doc_says
 
 
 def pytest_terminal_summary(terminalreporter: Any) -> None:
@@ -25,11 +30,6 @@ def pytest_configure(config: Any) -> None:
     settings.register_profile("mutation", deadline=None, derandomize=True, max_examples=10)
 
 
-import time
-
-import pytest
-
-from support import install_as_deploy_doc_says
 
 
 @pytest.fixture(scope="session")
