@@ -6,9 +6,9 @@ sits beside the figure it was set from::
 
     bounds.check("engine_closed_loop", {"inverse_optimal.x": rmse_x, ...})
 
-``check`` records every figure first (to the JSON-lines file named by ``HD2CTL_BOUNDS_OUT``,
+``check`` records every figure first (to the JSON-lines file named by ``HD2TEST_BOUNDS_OUT``,
 when set) and then fails the test, naming each figure, its bound and the measured figure the
-bound was set from. With ``HD2CTL_BOUNDS_MEASURE=1`` it records and never fails: that is how
+bound was set from. With ``HD2TEST_BOUNDS_MEASURE=1`` it records and never fails: that is how
 tests/bench/measure_bounds.py re-measures every figure (the figure is the one the test
 itself computes, not a copy of its code) and re-sets the bounds with ``--write``.
 
@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Any
 
 PATH = Path(__file__).resolve().parent / "bounds.toml"
-OUT_ENV = "HD2CTL_BOUNDS_OUT"
-MEASURE_ENV = "HD2CTL_BOUNDS_MEASURE"
+OUT_ENV = "HD2TEST_BOUNDS_OUT"
+MEASURE_ENV = "HD2TEST_BOUNDS_MEASURE"
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ def measuring() -> bool:
 
 
 def record(group_name: str, values: Mapping[str, float | None]) -> None:
-    """Append the figures to the file named by HD2CTL_BOUNDS_OUT (when set)."""
+    """Append the figures to the file named by HD2TEST_BOUNDS_OUT (when set)."""
     out = os.environ.get(OUT_ENV)
     if not out:
         return

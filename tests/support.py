@@ -224,3 +224,33 @@ def start_running(
         if time.monotonic() > t_end:
             raise AssertionError(f"start refused for {timeout:g} s: {r.status_code} {r.text}")
         time.sleep(0.1)
+
+
+def emulator_truth(emu: Emulator, since: float = 0.0) -> tuple[Any, float]:
+    """The emulated robot's true pose at every sample boundary after robot time ``since``:
+    rows (t_robot, x, y, theta) as an array, and the robot clock's zero on the machine's
+    monotonic clock (the emulator's "truth" control command: ground truth no packet carries).
+    """
+    import numpy as np
+
+    rows: list[list[float]] = []
+    while True:
+        reply = emu.control({"cmd": "truth", "since": since})
+        rows += reply["rows"]
+        if not reply["more"]:
+            return np.array(rows), float(reply["clock_origin_s"])
+        since = rows[-1][0]
+
+
+def true_tracking_rmse(truth: Any, t_svc: Any, frames: list[dict[str, Any]]) -> Any:
+    """RMS per axis of the reference at service times ``t_svc`` (the frames' ``ref``,
+    interpolated between ticks) minus the true poses ``truth[:, 1:4]`` (emulator_truth)."""
+    import numpy as np
+
+    t = np.array([f["t"] for f in frames])
+    ref = np.array([f["ref"][:3] for f in frames])
+    keep = (t_svc >= t[0]) & (t_svc <= t[-1])
+    r = np.column_stack([np.interp(t_svc[keep], t, ref[:, j]) for j in range(3)])
+    e = r - truth[keep, 1:4]
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.sqrt((e**2).mean(axis=0))

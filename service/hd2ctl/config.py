@@ -303,8 +303,8 @@ def _leaf(path: tuple[str, ...]) -> FieldInfo:
 
 def _env_value(var: str, path: tuple[str, ...], text: str) -> Any:
     """An environment value as the key's type wants it: a list as JSON (``["a", "b"]``) or,
-    for a list of strings, comma-separated (``a,b``); a matrix as JSON; anything else as the
-    text (the model converts numbers and booleans)."""
+    for a list of strings, comma-separated (``a,b``); a matrix as JSON; a number or a boolean
+    in JSON's spelling as that value; anything else as the text."""
     ann = _leaf(path).annotation
     origin = get_origin(ann)
     if ann is str:
@@ -316,7 +316,11 @@ def _env_value(var: str, path: tuple[str, ...], text: str) -> Any:
             raise ConfigError(f"{var}: not valid JSON: {exc}") from None
     if origin in (tuple, list):
         return [item.strip() for item in text.split(",") if item.strip()]
-    return text
+    try:  # a number or a boolean as JSON writes it: the gains' models are strict
+        value = json.loads(text)
+    except ValueError:
+        return text  # the lax models convert the rest ("yes", "on") or say what is wrong
+    return value if isinstance(value, int | float | bool) else text
 
 
 @dataclass(frozen=True)

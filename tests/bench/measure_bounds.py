@@ -6,7 +6,7 @@
     python tests/bench/measure_bounds.py --list            # the groups and their tests
 
 The figures are the tests' own: the script runs the tests that assert them (each group of
-bounds.toml names them) under pytest with HD2CTL_BOUNDS_MEASURE=1, in which
+bounds.toml names them) under pytest with HD2TEST_BOUNDS_MEASURE=1, in which
 tests/bounds.py records every figure a test checks and fails none, and collects what they
 recorded. A group run more than once (``runs``, for the cases on real processes, whose
 figures depend on the machine's timing) keeps its worst figure: the highest for a "max"
@@ -90,7 +90,7 @@ def key_is_setting(key: str) -> bool:
 
 
 def _run(tests: list[str], out: Path, log: Path) -> int:
-    env = {**os.environ, "HD2CTL_BOUNDS_MEASURE": "1", "HD2CTL_BOUNDS_OUT": str(out)}
+    env = {**os.environ, "HD2TEST_BOUNDS_MEASURE": "1", "HD2TEST_BOUNDS_OUT": str(out)}
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests]
     with log.open("a") as f:
         f.write(f"$ {' '.join(cmd)}\n")

@@ -21,7 +21,7 @@ from hd2ctl.experiments.closed_loop import Scenario, simulate
 from hd2ctl.experiments.metrics import tracking_rmse
 from hd2ctl.experiments.scenarios import COMPARISON_PROFILE, TUNED
 from hd2ctl.robot.plant import SensorModel
-from support import emulator, service, start_running
+from support import emulator, emulator_truth, service, start_running, true_tracking_rmse
 
 pytestmark = pytest.mark.integration
 
@@ -48,23 +48,6 @@ def rmse(frames: list[dict[str, Any]], t_from: float) -> np.ndarray:
     return np.sqrt((e**2).mean(axis=0))
 
 
-def true_tracking_rmse(frames: list[dict[str, Any]], t_from: float, delay_s: float) -> np.ndarray:
-    """Tracking RMSE of the robot against the reference at the same instant: a sample that
-    arrives at service time t was taken at t - delay (the telemetry's one-way delay), so it
-    is compared with the reference robot of that instant (interpolated between ticks)."""
-    run = [f for f in frames if f["state"] == "RUNNING"]
-    t = np.array([f["t"] for f in run])
-    ref = np.array([f["ref"][:3] for f in run])
-    rows = [(f["t"] - delay_s, f["x"][:3]) for f in run if f["x"] is not None]
-    rows = [(ts, x) for ts, x in rows if ts >= t_from]
-    ts = np.array([r[0] for r in rows])
-    x = np.array([r[1] for r in rows])
-    r_at = np.column_stack([np.interp(ts, t, ref[:, j]) for j in range(3)])
-    e = r_at - x
-    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
-    return np.sqrt((e**2).mean(axis=0))
-
-
 def _first_run_or_one_retry(run: Callable[[Path], Any], tmp_path: Path) -> Any:
     """``run`` once; once more only if a VM stall faulted it (tests/retries.py: a gap of
     50 ms or more between two frames right before the first frame out of RUNNING), counted.
@@ -82,11 +65,11 @@ def _first_run_or_one_retry(run: Callable[[Path], Any], tmp_path: Path) -> Any:
 def test_21_ms_over_udp_tracks_within_the_measured_bounds_and_near_the_in_process_figure(
     tmp_path: Path,
 ) -> None:
-    frames, link, t_start = _first_run_or_one_retry(_run_21ms, tmp_path)
-    _check_21ms(frames, link, t_start)
+    frames, link, t_start, truth = _first_run_or_one_retry(_run_21ms, tmp_path)
+    _check_21ms(frames, link, t_start, truth)
 
 
-def _run_21ms(tmp_path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], float]:
+def _run_21ms(tmp_path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], float, Any]:
     # 10.5 ms each way: 21 ms of loop delay, as 3 + 4 ticks in the simulation
     tmp_path.mkdir()
     with (
@@ -101,14 +84,22 @@ def _run_21ms(tmp_path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], flo
         assert r.status_code == 200, r.text
         frames = stream(svc.url, 10.0)
         link = c.get("/api/link").json()
+        svc_origin = c.get("/api/status").json()["clock_origin_s"]
         c.post("/api/run", json={"action": "stop"})
-    return frames, link, t_start
+        truth, emu_origin = emulator_truth(emu)
+    # the true pose on the service's clock (both processes read the machine's monotonic one)
+    truth[:, 0] += emu_origin - svc_origin
+    return frames, link, t_start, truth
 
 
-def _check_21ms(frames: list[dict[str, Any]], link: dict[str, Any], t_start: float) -> None:
+def _check_21ms(
+    frames: list[dict[str, Any]], link: dict[str, Any], t_start: float, truth: Any
+) -> None:
     assert all(f["state"] == "RUNNING" for f in frames), "the run left RUNNING"
-    # the tracking error proper (reference vs robot at one instant), from 3 s on in both runs
-    live = true_tracking_rmse(frames, t_start + 3.0, link["one_way_s"])
+    # the tracking error proper: the emulator's true pose against the reference of the same
+    # instant, from 3 s on in both runs
+    scored = truth[truth[:, 0] >= t_start + 3.0]
+    live = true_tracking_rmse(scored, scored[:, 0], frames)
     delays = [f["delay_ticks"] for f in frames[-500:]]
     sim = simulate(
         Scenario(
@@ -195,32 +186,3 @@ def _check_step(frames: list[dict[str, Any]], t_step: float) -> None:
     assert max(before) <= 2
     assert late <= {10, 11, 12, 13}, late  # 30 ms / 3 ms, plus the hold and phase; no flapping
     assert len(late) <= 2
-
-
-def test_sweep_at_21_ms_in_process_stays_within_the_measured_bounds() -> None:
-    """The figures at 21 ms, in process (deterministic: bounds at 1.5x the measured figures,
-    tests/bounds.toml): the aligned scheme's tracking, what 20 % loss adds to it, and how
-    much worse the paper's uncompensated scheme is."""
-    from hd2ctl.experiments.metrics import tracking_rmse
-    from hd2ctl.experiments.sweep import sweep_name, sweep_scenarios
-    from hd2ctl.robot.plant import PlantParams
-
-    wanted = {sweep_name(21, loss, s) for loss in (0.0, 0.2) for s in ("aligned", "uncompensated")}
-    runs = {
-        sc.name: tracking_rmse(simulate(sc), sc.transient)
-        for sc in sweep_scenarios(PlantParams(), 0)
-        if sc.name in wanted
-    }
-    a0, a20 = runs[sweep_name(21, 0.0, "aligned")], runs[sweep_name(21, 0.2, "aligned")]
-    u0 = runs[sweep_name(21, 0.0, "uncompensated")]
-    axes = ("x", "y", "theta")
-    bounds.check(
-        "delay_sweep",
-        {
-            **{f"aligned_21ms.{k}": a0[k] for k in axes},
-            **{f"loss20_over_lossless.{k}": a20[k] / a0[k] for k in axes},
-        },
-    )
-    bounds.check(
-        "delay_sweep_uncompensated", {f"over_aligned.{k}": u0[k] / a0[k] for k in ("x", "theta")}
-    )

@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+import bounds
 from hd2ctl.experiments.closed_loop import Scenario, simulate
 from hd2ctl.experiments.sweep import SCHEMES, sweep_name, sweep_row, sweep_scenarios
 from hd2ctl.robot.plant import PlantParams
@@ -29,7 +30,7 @@ def rows() -> dict[str, dict[str, Any]]:
         for d in (9, 21, 45)
         for loss in (0.0, 0.05, 0.2)
         for s in (DEFAULT, "aligned")
-    }
+    } | {sweep_name(21, 0.0, "uncompensated")}
     scs = [sc for sc in sweep_scenarios(PlantParams(), 0) if sc.name in wanted]
     with cf.ProcessPoolExecutor(2) as pool:
         return {sc.name: r for sc, r in zip(scs, pool.map(_row, scs), strict=True)}
@@ -42,6 +43,38 @@ def test_every_row_names_its_scheme_and_only_the_default_is_marked(
     for name, r in rows.items():
         assert name.endswith(r["scheme"])
         assert r.get("default", False) is (r["scheme"] == DEFAULT)
+
+
+def test_the_sweeps_figures_stay_within_the_measured_bounds(
+    rows: dict[str, dict[str, Any]],
+) -> None:
+    """Deterministic (seed 0): bounds at 1.5x the figures measured (tests/bounds.toml): the
+    default scheme at 21 ms and 45 ms, the aligned one at 21 ms, what 20 % loss adds to it,
+    and how much worse the paper's uncompensated scheme is."""
+    axes = ("x", "y", "theta")
+
+    def t(d: int, loss: float, s: str) -> dict[str, float]:
+        return dict(rows[sweep_name(d, loss, s)]["tracking_rmse"])
+
+    a0, a20, u0 = t(21, 0.0, "aligned"), t(21, 0.2, "aligned"), t(21, 0.0, "uncompensated")
+    bounds.check(
+        "delay_sweep_default",
+        {
+            **{f"21ms_loss0.{k}": t(21, 0.0, DEFAULT)[k] for k in axes},
+            **{f"21ms_loss20.{k}": t(21, 0.2, DEFAULT)[k] for k in axes},
+            **{f"45ms_loss5.{k}": t(45, 0.05, DEFAULT)[k] for k in axes},
+        },
+    )
+    bounds.check(
+        "delay_sweep",
+        {
+            **{f"aligned_21ms.{k}": a0[k] for k in axes},
+            **{f"loss20_over_lossless.{k}": a20[k] / a0[k] for k in axes},
+        },
+    )
+    bounds.check(
+        "delay_sweep_uncompensated", {f"over_aligned.{k}": u0[k] / a0[k] for k in ("x", "theta")}
+    )
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.2])

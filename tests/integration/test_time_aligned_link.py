@@ -10,11 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import websockets
 
-from support import Emulator, emulator, service, start_running
+from support import emulator, emulator_truth, service, start_running, true_tracking_rmse
 
 pytestmark = pytest.mark.integration
 
@@ -33,28 +32,6 @@ def _frames(url: str, seconds: float) -> list[dict[str, Any]]:
         return out
 
     return asyncio.run(run())
-
-
-def _truth(emu: Emulator, since: float) -> tuple[np.ndarray, float]:
-    rows: list[list[float]] = []
-    while True:
-        reply = emu.control({"cmd": "truth", "since": since})
-        rows += reply["rows"]
-        if not reply["more"]:
-            return np.array(rows), float(reply["clock_origin_s"])
-        since = rows[-1][0]
-
-
-def _rmse(truth: np.ndarray, t_svc: np.ndarray, frames: list[dict[str, Any]]) -> np.ndarray:
-    """RMS of the reference at service time t_svc (interpolated between ticks) minus the
-    true pose, per axis."""
-    t = np.array([f["t"] for f in frames])
-    ref = np.array([f["ref"][:3] for f in frames])
-    keep = (t_svc >= t[0]) & (t_svc <= t[-1])
-    r = np.column_stack([np.interp(t_svc[keep], t, ref[:, j]) for j in range(3)])
-    e = r - truth[keep, 1:4]
-    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
-    return np.sqrt((e**2).mean(axis=0))
 
 
 def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_1_mm(
@@ -76,7 +53,7 @@ def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_
         frames = _frames(svc.url, RUN_S)
         link = c.get("/api/link").json()
         c.post("/api/run", json={"action": "stop"})
-        truth, emu_origin = _truth(emu, 0.0)
+        truth, emu_origin = emulator_truth(emu)
     assert status["scheme"] == "action_time"
     running = [f for f in frames if f["state"] == "RUNNING"]
     assert len(running) == len(frames), "the run left RUNNING"
@@ -93,10 +70,10 @@ def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_
     scored = truth[truth[:, 0] + emu_origin - svc_origin >= t_start + SCORE_FROM_S]
     # ground truth on the laptop's clock: the true pose at real time tau against the
     # reference of tau
-    on_laptop = _rmse(scored, scored[:, 0] + emu_origin - svc_origin, running)
+    on_laptop = true_tracking_rmse(scored, scored[:, 0] + emu_origin - svc_origin, running)
     # and in the service's own time frame: the robot's time mapped by the clock estimate,
     # which is what the controller can align to (the unobservable asymmetry left out)
-    on_robot = _rmse(scored, scored[:, 0] - theta_est - svc_origin, running)
+    on_robot = true_tracking_rmse(scored, scored[:, 0] - theta_est - svc_origin, running)
     print(
         f"true-pose tracking RMSE: laptop clock x {on_laptop[0] * 1e3:.3f} mm, "
         f"y {on_laptop[1] * 1e3:.3f} mm, theta {on_laptop[2] * 1e3:.2f} mrad; "

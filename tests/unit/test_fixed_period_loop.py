@@ -131,7 +131,7 @@ def test_stats_count_ticks_late_ticks_and_the_stages_of_each_tick() -> None:
     assert s.stages["control"]["p99"] == pytest.approx(2e-4, rel=0.07)
     assert s.stages["write"]["median"] >= 0.001 * 0.9  # the 1 ms of work before it
     assert s.stages["read"]["median"] < 0.001
-    assert s.stages["publish"] == {"median": 0.0, "p99": 0.0}  # never marked
+    assert s.stages["publish"] == {"median": 0.0, "p99": 0.0, "sum": 0.0, "count": 0}  # unmarked
     assert 0.001 * 0.9 <= s.tick_duration_p99 < 0.5
     assert 0.0 <= s.lateness_median <= s.lateness_p99 <= s.lateness_max
     edges = [le for le, _ in s.histogram]
@@ -155,6 +155,7 @@ def test_loop_stats_round_trip_through_their_dict() -> None:
         "median": s.lateness_median,
         "p99": s.lateness_p99,
         "max": s.lateness_max,
+        "sum": s.lateness_sum,
     }
     assert d["lateness_histogram"][-1] == {"le": None, "count": 5}
     assert LoopStats.from_dict(d, PERIOD) == s

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from hd2ctl.config import ServiceConfig
+from hd2ctl.link.monitor import LinkState
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
-from hd2ctl.runtime.service import ControlService, RequestRefusedError, RunAction
+from hd2ctl.runtime.service import ControlService, RunAction
 
 # --- the state machine -----------------------------------------------------------------------
 
@@ -30,7 +31,7 @@ def test_start_needs_idle_and_a_link_and_says_why_not() -> None:
     tr = m.start(1.0, link_ok=True)
     assert (tr.t, tr.old, tr.new, tr.reason) == (1.0, State.IDLE, State.RUNNING, "start requested")
     assert m.armed and m.reason == "start requested"
-    with pytest.raises(TransitionRefusedError, match="cannot start from RUNNING: reset first"):
+    with pytest.raises(TransitionRefusedError, match="cannot start: already RUNNING"):
         m.start(2.0, link_ok=True)
 
 
@@ -148,11 +149,16 @@ def test_heavy_loss_in_either_direction_faults_with_the_sequential_test_figures(
 def test_heavy_loss_refuses_a_start_and_the_guard_off_allows_it() -> None:
     svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
     svc.counters.samples = 1
-    while not svc.link.monitor.down_loss_test.decided:
-        svc.link.monitor.down_loss_test.update(lost=1, received=1)
+    mon = svc.link.monitor
+    for k in range(400):  # 1.2 s of telemetry: the link leaves LOST (the start's other check)
+        mon.on_telemetry(k * 0.003, seq=k, sample_time_s=k * 0.003)
+        mon.update(k * 0.003)
+    assert mon.state is not LinkState.LOST
+    while not mon.down_loss_test.decided:
+        mon.down_loss_test.update(lost=1, received=1)
     assert svc._heavy_loss() is not None
-    with pytest.raises(RequestRefusedError, match="start refused: link loss"):
-        svc._apply(RunAction("start"), 0.0)
+    with pytest.raises(TransitionRefusedError, match="start refused: link loss"):
+        svc._apply(RunAction("start"), 1.2)
     off = ControlService(
         ServiceConfig.model_validate({"control": {"loss_fault": 0.0}}), ("127.0.0.1", 9)
     )
@@ -234,7 +240,7 @@ def test_every_transition_carries_its_time_and_the_refusals_their_exact_reason()
     assert m.start(1.0, link_ok=True).t == 1.0
     with pytest.raises(TransitionRefusedError) as again:
         m.start(1.5, link_ok=True)
-    assert str(again.value) == "cannot start from RUNNING: reset first"
+    assert str(again.value) == "cannot start: already RUNNING"
     fault = m.fault(2.0, "x")
     assert fault is not None and fault.t == 2.0
     reset = m.reset(3.0)
