@@ -103,7 +103,7 @@ def test_robot_r_and_R_from_the_environment_reach_the_status_and_the_recording(
     config = read_config(_record_dir(svc) / f"{rid}.mcap")
     assert config is not None
     assert (config["config"]["robot"]["r"], config["config"]["robot"]["R"]) == (0.066, 0.26)
-    assert "HD2CTL_ROBOT_R sets robot.R = '0.26'" in svc.log.read_text()
+    assert "HD2CTL_ROBOT_R sets robot.R = 0.26" in svc.log.read_text()
 
 
 # --- docs/method.md: the gains a fresh service starts with ---------------------------------

@@ -22,9 +22,11 @@ RUN_S, SCORE_FROM_S = 20.0, 3.0
 
 
 def _frames(url: str, seconds: float) -> list[dict[str, Any]]:
+    """Frames at 100 Hz (every third tick): the reference between them is interpolated (its
+    chord sag over 9 ms is micrometres), and a client at every tick loads the 2-core VM."""
     async def run() -> list[dict[str, Any]]:
         out: list[dict[str, Any]] = []
-        async with websockets.connect(url.replace("http", "ws") + "/ws/telemetry?rate=0") as ws:
+        async with websockets.connect(url.replace("http", "ws") + "/ws/telemetry?rate=100") as ws:
             await ws.recv()
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
@@ -37,12 +39,17 @@ def _frames(url: str, seconds: float) -> list[dict[str, Any]]:
 def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_1_mm(
     tmp_path: Path,
 ) -> None:
+    # a 0.5 s watchdog on both sides, as the other rigs on real processes: a stall of the
+    # shared 2-core VM over 0.1 s would make the link LOST (and FAULT the run)
     with (
         emulator(
             "--down-delay-ms", str(DOWN_MS), "--up-delay-ms", str(UP_MS),
-            "--down-loss", str(LOSS), "--up-loss", str(LOSS),
+            "--down-loss", str(LOSS), "--up-loss", str(LOSS), "--watchdog", "0.5",
         ) as emu,
-        service(tmp_path, "--robot", f"127.0.0.1:{emu.port}", "--no-record") as svc,
+        service(
+            tmp_path, "--robot", f"127.0.0.1:{emu.port}", "--no-record",
+            env={"HD2CTL_ROBOT_WATCHDOG": "0.5"},
+        ) as svc,
         svc.client() as c,
     ):  # fmt: skip
         start_running(c)
@@ -52,11 +59,13 @@ def test_figure_eight_over_an_asymmetric_lossy_link_tracks_the_true_pose_within_
         t_start = status["uptime_s"]
         frames = _frames(svc.url, RUN_S)
         link = c.get("/api/link").json()
+        after = c.get("/api/status").json()
         c.post("/api/run", json={"action": "stop"})
         truth, emu_origin = emulator_truth(emu)
     assert status["scheme"] == "action_time"
     running = [f for f in frames if f["state"] == "RUNNING"]
-    assert len(running) == len(frames), "the run left RUNNING"
+    left = next((f for f in frames if f["state"] != "RUNNING"), None)
+    assert left is None, f"left RUNNING at t = {left['t']} s: {after['state']}, {after['reason']}"
     svc_origin = status["clock_origin_s"]
     # robot time sigma is monotonic - emu_origin: theta (robot - laptop) = -emu_origin
     theta_true = -emu_origin
