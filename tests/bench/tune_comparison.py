@@ -12,8 +12,11 @@ of its own law, every other gain as in TUNED_BY_REGIME, on the tuning seeds 100,
 * inverse optimal: P_v x P_i (R_v = R_i = I), one decade apart;
 * super-twisting: k1 x k2, an octave apart;
 * super-twisting (kinematic): a x b scaling (k1_v, k1_w) = a (0.1, 0.5) and
-  (k2_v, k2_w) = b (0.1, 0.5), an octave apart, k_lat = 10, its speed loops at the
-  super-twisting's best of the same regime (so it is tuned after super-twisting).
+  (k2_v, k2_w) = b (0.1, 0.5), an octave apart (a from 0.25 to 4, b from 1/16 to 1: a first
+  pass with b from 0.25 to 4 found its best at the grid's lower edge of b, and one step
+  beyond it better still), k_lat = 10, its speed loops at the super-twisting's best of the
+  same regime (so it is tuned after super-twisting; with ``--controller`` naming it alone,
+  at the super-twisting gains of TUNED_BY_REGIME).
 
 Objective, the median over the tuning seeds of (smaller is better; after the 3 s transient)::
 
@@ -56,7 +59,7 @@ IO_P_I = (1e2, 1e3, 1e4, 1e5, 1e6)
 ST_K1 = (1.0, 2.0, 4.0, 8.0, 16.0)
 ST_K2 = (12.5, 25.0, 50.0, 100.0, 200.0)
 STK_A = (0.25, 0.5, 1.0, 2.0, 4.0)
-STK_B = (0.25, 0.5, 1.0, 2.0, 4.0)
+STK_B = (0.0625, 0.125, 0.25, 0.5, 1.0)
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     "inverse_optimal": {"P_v": IO_P_V, "P_i": IO_P_I},
     "super_twisting": {"k1": ST_K1, "k2": ST_K2},
@@ -170,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--regime", choices=REGIMES, action="append")
+    ap.add_argument("--controller", choices=list(GRIDS), action="append")
     ap.add_argument("--json", default=None, help="write every grid point to this file")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -177,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     with cf.ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for regime in args.regime or REGIMES:
             rec: dict[str, Any] = {}
-            st_best: Gains = {}
-            for ctrl in ("inverse_optimal", "super_twisting", "super_twisting_kinematic"):
+            st = TUNED_BY_REGIME[regime].super_twisting
+            st_best: Gains = {"k1": st.k1, "k2": st.k2}
+            for ctrl in args.controller or list(GRIDS):
                 names = list(GRIDS[ctrl])
                 grid = [
                     dict(zip(names, p, strict=True))

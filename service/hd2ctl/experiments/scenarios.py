@@ -29,12 +29,17 @@ TUNED = ControllerSettings(
     inverse_optimal=InverseOptimalGains(
         P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
     ),
-    super_twisting=SuperTwistingGains(k1=2.0, k2=50.0),
+    super_twisting=SuperTwistingGains(k1=1.0, k2=12.5),
     super_twisting_kinematic=SuperTwistingKinematicGains(
         k1_v=0.1, k2_v=0.1, k1_w=0.5, k2_w=0.5, k_lat=10.0
     ),
 )
-TUNED_REALTIME = replace(TUNED)
+TUNED_REALTIME = replace(
+    TUNED,
+    inverse_optimal=InverseOptimalGains(
+        P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e3 * np.eye(2), R_i=np.eye(2)
+    ),
+)
 
 SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)
 COMPARISON_PROFILE = PiecewiseLinear(
