@@ -27,7 +27,7 @@ from hd2ctl.experiments.reproduce import (
     scenario_summary,
     select_scenarios,
 )
-from hd2ctl.experiments.scenarios import TUNED
+from hd2ctl.experiments.scenarios import TUNED, TUNED_REALTIME
 from hd2ctl.robot.plant import PlantParams
 from hd2ctl.types import STATE_NAMES
 
@@ -206,11 +206,13 @@ def test_reproduce_numbers_do_not_depend_on_the_scheduling() -> None:
 
 
 def test_reproduce_with_a_different_plant_keeps_the_laptop_settings(tmp_path: Path) -> None:
-    """--plant changes only the far side: every scenario keeps TUNED and the plant given."""
+    """--plant changes only the far side: every scenario keeps its regime's laptop settings
+    (TUNED, or TUNED_REALTIME for the real-time ones) and the plant given."""
     heavy = PlantParams(m=40.0, I=2.56, I_w=0.016)
     for sc in select_scenarios(heavy, 0):
         assert sc.plant == heavy
-        assert sc.settings == TUNED
+        want = TUNED_REALTIME if "realtime" in sc.name else TUNED
+        assert sc.settings is want, sc.name
     record = reproduce(
         tmp_path, plant=heavy, only=["realtime_2"], figures=False, jobs=1, progress=None
     )

@@ -323,9 +323,11 @@ def test_engine_disarmed_sends_zero_but_keeps_identifying() -> None:
 # --- the closed loop -----------------------------------------------------------------------
 @pytest.mark.parametrize("controller", ["inverse_optimal", "super_twisting"])
 def test_engine_closed_loop_short_run_tracks_within_the_measured_bounds(controller: str) -> None:
-    sc = Scenario("short", controller, T, 3.0, SIMULATION_PROFILE, settings=TUNED)
+    # the service's defaults (their super-twisting gains settle in this short a run)
+    defaults = ControllerSettings()
+    sc = Scenario("short", controller, T, 3.0, SIMULATION_PROFILE, settings=defaults)
     tr = simulate(sc)
-    assert np.isfinite(tr.u).all() and np.abs(tr.u).max() <= TUNED.u_limit
+    assert np.isfinite(tr.u).all() and np.abs(tr.u).max() <= defaults.u_limit
     assert np.isfinite(tr.x).all() and np.isfinite(tr.x_used).all()
     track = tracking_rmse(tr, 2.0)
     bounds.check("engine_closed_loop", {f"{controller}.{a}": track[a] for a in ("x", "y", "theta")})

@@ -23,7 +23,11 @@ from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 # The grid bests of tests/bench/tune_comparison.py (docs/results.md, "Tuning"), per regime:
 # each controller's own gains tuned on their own, on the tuning seeds; one kinematic set
 # serves the inverse optimal and the super-twisting controllers. TUNED is the noise-free
-# regime's (T = 1 ms) and the service's defaults; TUNED_REALTIME the real-time regime's.
+# regime's (T = 1 ms), TUNED_REALTIME the real-time regime's. The service's defaults
+# (ControllerSettings()) are TUNED but for the super-twisting gains: they keep k1 = 2, k2 = 50,
+# as the grid best 1 / 12.5 wins only after its start: from rest on the simulation profile it
+# is 7.8 mm / 4.1 mm / 15 mrad off over 1-10 s against 3.2 um / 3.7 um / 10 urad, and it
+# settles after about 5 s (the objective is scored from 3 s; docs/results.md, "Tuning").
 TUNED = ControllerSettings(
     kinematic=KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0),
     inverse_optimal=InverseOptimalGains(
