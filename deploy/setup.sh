@@ -39,7 +39,16 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     # uv (itself at the locked version) installs the rest: in parallel, several times faster
     # than pip, which matters on a fresh machine
     .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt uv
-    .venv/bin/uv pip install -q --python .venv/bin/python -c constraints.txt -e ".[dev]"
+    # uv trusts the system's certificate store (a proxy's CA installed there, as pip's `cert`
+    # setting does) and takes pip's index settings from the environment, if any
+    export UV_NATIVE_TLS=${UV_NATIVE_TLS:-1}
+    [ -z "${PIP_INDEX_URL:-}" ] || export UV_INDEX_URL=${UV_INDEX_URL:-$PIP_INDEX_URL}
+    [ -z "${PIP_EXTRA_INDEX_URL:-}" ] || export UV_EXTRA_INDEX_URL=${UV_EXTRA_INDEX_URL:-$PIP_EXTRA_INDEX_URL}
+    if ! .venv/bin/uv pip install -q --python .venv/bin/python -c constraints.txt -e ".[dev]"; then
+        # where uv cannot reach the index but pip can (pip.conf settings uv does not read)
+        echo "setup: uv failed; installing with pip instead (slower)" >&2
+        .venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[dev]"
+    fi
     # the .pyc files of what the service's processes import, written once here: where
     # PYTHONDONTWRITEBYTECODE is set nothing would write them later, and every process would
     # compile numpy, pydantic, FastAPI, viser ... from source at each start (32 s to ready
