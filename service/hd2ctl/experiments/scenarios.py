@@ -34,14 +34,19 @@ TUNED = ControllerSettings(
         P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
     ),
     super_twisting=SuperTwistingGains(k1=1.0, k2=12.5),
+    # a = 0.25, b = 1/16 of the grid (k1 = a (0.1, 0.5), k2 = b (0.1, 0.5))
     super_twisting_kinematic=SuperTwistingKinematicGains(
-        k1_v=0.1, k2_v=0.1, k1_w=0.5, k2_w=0.5, k_lat=10.0
+        k1_v=0.025, k2_v=0.00625, k1_w=0.125, k2_w=0.03125, k_lat=10.0
     ),
 )
 TUNED_REALTIME = replace(
     TUNED,
     inverse_optimal=InverseOptimalGains(
         P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e3 * np.eye(2), R_i=np.eye(2)
+    ),
+    # a = 1, b = 1/16
+    super_twisting_kinematic=SuperTwistingKinematicGains(
+        k1_v=0.1, k2_v=0.00625, k1_w=0.5, k2_w=0.03125, k_lat=10.0
     ),
 )
 

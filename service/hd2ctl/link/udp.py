@@ -129,13 +129,35 @@ def _measurement(
     )
 
 
+# asyncio's datagram transport reads one datagram per pass of the event loop; under a flood
+# (tests/faults/test_network.py: 5000 stranger datagrams a second) that is slower than they
+# come, the socket's buffer overflows and real telemetry is lost with the garbage. So each
+# wake-up drains what is queued, up to this many datagrams, and the buffer is enlarged.
+_DRAIN_MAX: Final = 256
+_RCVBUF_BYTES: Final = 1 << 20
+_MAX_DATAGRAM: Final = 65_535  # larger than any packet, so an oversized one is seen whole
+
+
 class _Protocol(asyncio.DatagramProtocol):
     """Hands every datagram to the link; nothing raised here reaches asyncio."""
 
-    def __init__(self, link: RobotLink) -> None:
+    def __init__(self, link: RobotLink, sock: socket.socket) -> None:
         self._link = link
+        self._sock = sock  # non-blocking, owned by the transport
 
     def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        self._handle(data, addr)
+        for _ in range(_DRAIN_MAX):  # and what queued behind it
+            try:
+                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # as asyncio's reader would: an ICMP error, counted
+                self.error_received(exc)
+                return
+            self._handle(data, addr)
+
+    def _handle(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         try:
             self._link._on_datagram(data, addr)
         except Exception:  # a bug must not kill the transport; it is counted and logged
@@ -195,8 +217,17 @@ class RobotLink:
         infos = await loop.getaddrinfo(host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM)
         robot_ip = str(infos[0][4][0])
         self._robot = (robot_ip, int(port))
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            with contextlib.suppress(OSError):  # the kernel caps it at net.core.rmem_max
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+            sock.bind(self.config.local)
+        except OSError:
+            sock.close()
+            raise
         transport, _ = await loop.create_datagram_endpoint(
-            lambda: _Protocol(self), local_addr=self.config.local, family=socket.AF_INET
+            lambda: _Protocol(self, sock), sock=sock
         )
         self._transport = transport
         self.send_hello()  # before any command, so the robot knows its peer first
