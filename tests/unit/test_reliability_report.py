@@ -44,7 +44,7 @@ def test_the_check_fails_on_an_edited_number_and_on_a_moved_bound(tmp_path: Path
     text = doc.read_text()
     head, section = text.split(report.BEGIN, 1)
     edited = re.sub(r"(\d+) of (\d+) cases pass", r"\2 of \2 cases pass", section, count=1)
-    assert edited != section or "25 of 25" in section
+    assert edited != section or re.search(r"(\d+) of \1 cases pass", section)
     doc.write_text(head + report.BEGIN + edited.replace("| 0.2 ms |", "| 0.1 ms |", 1))
     # a figure of the section edited by hand
     assert report.main(["--check", "--doc", str(doc)]) == 1

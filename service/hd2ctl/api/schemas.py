@@ -84,8 +84,10 @@ class PiecewiseLinearReference(_Model):
     """(t, v, omega) points, times non-decreasing, linear in between, the last one held."""
 
     mode: Literal["piecewise_linear"]
+    # at most 1,000: the control process echoes the points in its 10 Hz snapshots, and 10,000
+    # stalled it past the API's 2 s request timeout (503; 4,096 cost 38 missed deadlines)
     points: list[tuple[Time, Speed, TurnRate]] = Field(
-        min_length=1, max_length=10_000, description="(t s, v m/s, omega rad/s), t non-decreasing"
+        min_length=1, max_length=1_000, description="(t s, v m/s, omega rad/s), t non-decreasing"
     )
 
     @model_validator(mode="after")
