@@ -160,6 +160,9 @@ class ReferenceSection(_Section):
     omega_max: float = Field(2.0, gt=0, le=10.0)
     a_max: float = Field(1.0, gt=0, le=20.0)
     alpha_max: float = Field(4.0, gt=0, le=50.0)
+    teleop_timeout: float = Field(
+        0.25, ge=0.1, le=5.0, description="teleop dead-man: no command for this long, s"
+    )
 
 
 def _defaults(dc: Any) -> dict[str, Any]:

@@ -48,11 +48,13 @@ from hd2ctl.api.schemas import (
     ConstantReference,
     FieldError,
     GainsIn,
+    PathReference,
     PiecewiseLinearReference,
     RunIn,
     error_detail,
     reference_json_schema,
 )
+from hd2ctl.api.teleop import teleop_router
 from hd2ctl.config import ServiceConfig
 from hd2ctl.control.gains import GainError
 from hd2ctl.runtime.loop import LoopStats
@@ -69,11 +71,12 @@ from hd2ctl.runtime.service import (
 )
 from hd2ctl.runtime.service import Request as LoopRequest
 from hd2ctl.runtime.telemetry import TelemetryHub
+from hd2ctl.runtime.teleop import TeleopCommand
 
 log = logging.getLogger(__name__)
 
 REQUEST_TIMEOUT_S = 2.0
-_REFERENCE_MODES = ("constant", "profile", "piecewise_linear")
+_REFERENCE_MODES = ("constant", "profile", "piecewise_linear", "path", "teleop")
 _GAINS = TypeAdapter(GainsIn)
 _BEARER = HTTPBearer(auto_error=False, description="service.token (HD2CTL_TOKEN)")
 _RUN = TypeAdapter(RunIn)
@@ -114,6 +117,8 @@ class ControlHandle(Protocol):
     hub: TelemetryHub
 
     def submit(self, request: LoopRequest) -> concurrent.futures.Future[Any]: ...
+
+    def teleop(self, command: TeleopCommand) -> None: ...
 
     def status(self) -> dict[str, Any]: ...
 
@@ -317,6 +322,7 @@ def create_app(
             omega=body.omega if isinstance(body, ConstantReference) else 0.0,
             profile=getattr(body, "profile", None),
             points=tuple(body.points) if isinstance(body, PiecewiseLinearReference) else (),
+            path=body.to_spec() if isinstance(body, PathReference) else None,
         )
         result: dict[str, Any] = await apply(SetReference(setting))
         return result
@@ -495,6 +501,7 @@ def create_app(
             window = int(window_text)
         await _stream(ws, service, rate, window)
 
+    app.include_router(teleop_router(service, cfg))  # GET /api/teleop, WebSocket /ws/teleop
     _answer_other_methods(app)
     _document_bodies(app, bodies)
 

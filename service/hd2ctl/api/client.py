@@ -26,6 +26,7 @@ from hd2ctl.runtime.loop import LoopStats
 from hd2ctl.runtime.safety import TransitionRefusedError
 from hd2ctl.runtime.service import Event, Request, RequestRefusedError
 from hd2ctl.runtime.telemetry import TelemetryHub
+from hd2ctl.runtime.teleop import TeleopCommand
 
 log = logging.getLogger(__name__)
 
@@ -193,6 +194,14 @@ class ControlClient:
                 self._pending.pop(rid, None)
             fut.set_exception(ControlProcessError(f"cannot reach the control process: {exc}"))
         return fut
+
+    def teleop(self, command: TeleopCommand) -> None:
+        """Hand a driver's command to the control process (no reply: its dead-man answers
+        for it)."""
+        try:
+            self._sock.send(dumps({"type": "teleop", "command": command.to_json()}))
+        except OSError as exc:  # the control process is gone: its robot has stopped
+            log.warning("teleop command not delivered: %s", exc)
 
     def status(self) -> dict[str, Any]:
         st: dict[str, Any] = self._snapshot.get("status", {})

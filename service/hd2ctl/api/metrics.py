@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.core import (
@@ -90,6 +90,8 @@ class _ServiceCollector(Collector):
         ):
             yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(st.get(key, 0)))
 
+        yield from _teleop(st.get("teleop") or {})
+
         rtt = GaugeMetricFamily("hd2ctl_link_rtt_seconds", "round-trip time", labels=["stat"])
         for k in ("last", "min", "median", "p95", "p99", "max"):
             v = link.get(f"rtt_{k}_s")
@@ -123,6 +125,33 @@ class _ServiceCollector(Collector):
         for reason, n in (link.get("drops") or {}).items():
             drops.add_metric([reason], float(n))
         yield drops
+
+
+def _teleop(teleop: dict[str, Any]) -> Iterator[Metric]:
+    """The dead-man of teleoperation (runtime/teleop.py): its timeout and its trips."""
+    timeout = teleop.get("timeout_s")
+    if timeout is not None:
+        yield GaugeMetricFamily(
+            "hd2ctl_teleop_deadman_timeout_seconds",
+            "no teleop command for this long brings the reference to zero",
+            value=float(timeout),
+        )
+    trips = CounterMetricFamily(
+        "hd2ctl_teleop_deadman_trips",
+        "times the dead-man set a moving teleop command to zero, by reason",
+        labels=["reason"],
+    )
+    for reason, n in (teleop.get("trips") or {}).items():
+        trips.add_metric([reason], float(n))
+    yield trips
+    yield CounterMetricFamily(
+        "hd2ctl_teleop_commands", "teleop commands taken", value=float(teleop.get("commands", 0))
+    )
+    yield CounterMetricFamily(
+        "hd2ctl_teleop_stale_commands",
+        "teleop commands dropped for a sequence number not newer than the one in force",
+        value=float(teleop.get("stale", 0)),
+    )
 
 
 def render_metrics(service: ControlHandle) -> tuple[bytes, str]:

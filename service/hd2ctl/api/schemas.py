@@ -12,6 +12,7 @@ points' times in order, ``p0 <= p_max`` after merging) is checked here too and r
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping
 from itertools import pairwise
 from typing import Annotated, Any, Literal
@@ -24,9 +25,11 @@ from pydantic import (
     TypeAdapter,
     ValidationError,
     ValidationInfo,
+    WithJsonSchema,
     model_validator,
 )
 
+from hd2ctl.control import path as _path
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
 from hd2ctl.identification.ekf import EkfParams
 
@@ -114,11 +117,122 @@ def _check_turn(loc: tuple[str | int, ...], w: float, omega_max: float) -> None:
         )
 
 
-ReferenceIn = Annotated[
-    ConstantReference | ProfileReference | PiecewiseLinearReference, Field(discriminator="mode")
-]
-REFERENCE = TypeAdapter[ConstantReference | ProfileReference | PiecewiseLinearReference](
-    ReferenceIn
+_HEADING_MAX = 2 * math.pi
+_POINT_SCHEMA = {
+    "type": "array",
+    "description": "[x m, y m] or [x m, y m, heading rad]: a heading makes the point a stop "
+    "where the robot turns in place to it",
+    "prefixItems": [
+        {"type": "number", "minimum": -_path.MAX_COORDINATE, "maximum": _path.MAX_COORDINATE},
+        {"type": "number", "minimum": -_path.MAX_COORDINATE, "maximum": _path.MAX_COORDINATE},
+        {"type": "number", "minimum": -_HEADING_MAX, "maximum": _HEADING_MAX},
+    ],
+    "minItems": 2,
+    "maxItems": 3,
+}
+PathPoint = Annotated[list[float], WithJsonSchema(_POINT_SCHEMA)]
+
+
+class PathReference(_Model):
+    """Waypoints followed by pure pursuit at ``speed`` (docs/api.md, "Paths")."""
+
+    mode: Literal["path"]
+    points: list[PathPoint] = Field(min_length=1, max_length=_path.MAX_POINTS)
+    speed: float = Field(gt=0.0, le=3.0, description="m/s, within reference.v_max")
+    loop: bool = False
+    lookahead: float = Field(
+        _path.DEFAULT_LOOKAHEAD,
+        ge=_path.MIN_LOOKAHEAD,
+        le=_path.MAX_LOOKAHEAD,
+        description="pure pursuit's look-ahead distance L, m: the corners are cut by about 0.21 L",
+    )
+
+    @model_validator(mode="after")
+    def _valid_path(self, info: ValidationInfo) -> PathReference:
+        v_max, _ = _limits(info)
+        for i, p in enumerate(self.points):
+            if len(p) not in (2, 3):
+                raise FieldError(("points", i), f"a point is [x, y] or [x, y, heading], got {p}")
+            for j, value in enumerate(p):
+                bound = _path.MAX_COORDINATE if j < 2 else _HEADING_MAX
+                unit = "m" if j < 2 else "rad"
+                if abs(value) > bound:
+                    raise FieldError(
+                        ("points", i, j), f"must be within ±{bound:g} {unit}, got {value:g}"
+                    )
+        if self.loop and len(self.points) < 2:
+            raise FieldError(("points",), "a loop needs at least 2 points")
+        waypoints = [_path.waypoint(p) for p in self.points]
+        for i, gap in _path.spacing_violations(waypoints, self.loop):
+            before = i - 1 if i > 0 else len(self.points) - 1
+            raise FieldError(
+                ("points", i),
+                f"must be at least {_path.MIN_SPACING:g} m from point {before}, got {gap:.3g} m",
+            )
+        if self.speed > v_max:
+            raise FieldError(
+                ("speed",), f"must be <= {v_max:g} m/s (reference.v_max), got {self.speed:g}"
+            )
+        return self
+
+    def to_spec(self) -> _path.PathSpec:
+        return _path.PathSpec(
+            tuple(_path.waypoint(p) for p in self.points), self.speed, self.loop, self.lookahead
+        )
+
+
+class TeleopReference(_Model):
+    """The driver's (v, omega) over the WebSocket /ws/teleop, through the dead-man."""
+
+    mode: Literal["teleop"]
+
+
+_References = (
+    ConstantReference
+    | ProfileReference
+    | PiecewiseLinearReference
+    | PathReference
+    | TeleopReference
+)
+ReferenceIn = Annotated[_References, Field(discriminator="mode")]
+REFERENCE = TypeAdapter[_References](ReferenceIn)
+
+
+# --- teleop messages (WebSocket /ws/teleop, docs/api.md "Teleop") --------------------------
+class TeleopClaim(_Model):
+    """Take the teleop: when another page holds it, only with ``takeover``."""
+
+    type: Literal["claim"]
+    token: str | None = Field(None, max_length=1024)
+    takeover: bool = False
+
+
+class TeleopDrive(_Model):
+    """One command, numbered: ``seq`` grows with every message of the socket."""
+
+    type: Literal["drive"]
+    seq: int = Field(ge=0, le=2**53 - 1)
+    v: Speed = 0.0
+    omega: TurnRate = 0.0
+
+    @model_validator(mode="after")
+    def _within_limits(self, info: ValidationInfo) -> TeleopDrive:
+        v_max, omega_max = _limits(info)
+        _check_speed(("v",), self.v, v_max)
+        _check_turn(("omega",), self.omega, omega_max)
+        return self
+
+
+class TeleopStop(_Model):
+    """Zero now: the page was hidden, or the driver gives the teleop up (``released``)."""
+
+    type: Literal["stop"]
+    reason: Literal["hidden", "released"]
+
+
+_TeleopMessages = TeleopClaim | TeleopDrive | TeleopStop
+TELEOP_MESSAGE = TypeAdapter[_TeleopMessages](
+    Annotated[_TeleopMessages, Field(discriminator="type")]
 )
 
 
@@ -138,6 +252,7 @@ def reference_json_schema(
     point = defs["PiecewiseLinearReference"]["properties"]["points"]["items"]["prefixItems"]
     bound(point[1], v_max)
     bound(point[2], omega_max)
+    defs["PathReference"]["properties"]["speed"]["maximum"] = v_max
     return schema
 
 

@@ -109,9 +109,7 @@ def _now_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-def _measurement(
-    packet: Packet, arrival: float, clock: ClockEstimate | None
-) -> Measurement | None:
+def _measurement(packet: Packet, arrival: float, clock: ClockEstimate | None) -> Measurement | None:
     """The telemetry as a Measurement; ``t_local`` from the clock estimate (NaN: none yet)."""
     t = packet.payload
     if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept

@@ -13,6 +13,8 @@ control -> API
 API -> control
     ``request``   ``{"type": "request", "id": n, "request": {...}, "events_after": seq}``
                   (encode_request; ``seq`` the newest event the API process has)
+    ``teleop``    ``{"type": "teleop", "command": {...}}``: a driver's command, no reply
+                  (runtime/teleop.py, TeleopCommand.to_json)
 
 An event is ``{"t": s, "kind": str, "seq": n, "detail": {...}}``; ``seq`` numbers the events
 from 0.
@@ -30,6 +32,7 @@ import socket
 from typing import Any
 
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.control.path import PathSpec
 from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.runtime.references import ReferenceSetting
 from hd2ctl.runtime.service import (
@@ -72,6 +75,7 @@ def encode_request(request: Request) -> dict[str, Any]:
             "omega": s.omega,
             "profile": s.profile,
             "points": [list(p) for p in s.points],
+            "path": None if s.path is None else s.path.to_json(),
         }
     if isinstance(request, SetGains):
         io = request.inverse_optimal
@@ -116,6 +120,7 @@ def decode_request(d: dict[str, Any]) -> Request:
                 omega=float(d["omega"]),
                 profile=d.get("profile"),
                 points=tuple((float(a), float(b), float(c)) for a, b, c in d.get("points", [])),
+                path=None if d.get("path") is None else PathSpec.from_json(d["path"]),
             )
         )
     if kind == "gains":

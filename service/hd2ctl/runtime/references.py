@@ -3,9 +3,12 @@ by the reference robot (docs/api.md, "Reference").
 
 Modes: ``constant`` (v, omega held), ``profile`` (a named profile of
 :data:`hd2ctl.control.reference.PROFILES`, started when it is set), ``piecewise_linear``
-(uploaded (t, v, omega) points, started when set). Whatever the mode, the velocities that
-reach the reference robot are limited in acceleration (a_max in m/s^2, alpha_max in
-rad/s^2), so a step in the setpoint becomes a ramp and the robot is never asked to jump.
+(uploaded (t, v, omega) points, started when set), ``path`` (waypoints followed by pure
+pursuit, :mod:`hd2ctl.control.path`, from where the reference robot is when it begins) and
+``teleop`` (the driver's commands through the dead-man, :mod:`hd2ctl.runtime.teleop`).
+Whatever the mode, the velocities that reach the reference robot are limited in speed and in
+acceleration (a_max in m/s^2, alpha_max in rad/s^2), so a step in the setpoint becomes a
+ramp and the robot is never asked to jump.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hd2ctl.control.path import PathFollower, PathLimits, PathSpec
 from hd2ctl.control.reference import (
     PROFILES,
     Constant,
@@ -20,6 +24,7 @@ from hd2ctl.control.reference import (
     ReferenceRobot,
     VelocityProfile,
 )
+from hd2ctl.runtime.teleop import DEFAULT_TIMEOUT, DeadMan
 from hd2ctl.types import FloatArray, Reference
 
 
@@ -42,16 +47,24 @@ class ReferenceSetting:
     omega: float = 0.0
     profile: str | None = None
     points: tuple[tuple[float, float, float], ...] = ()
+    path: PathSpec | None = None  # mode "path"
 
     def build(self) -> VelocityProfile:
+        """The velocity profile of a time-driven mode (path and teleop have none: zero)."""
         if self.mode == "constant":
             return Constant(self.v, self.omega)
+        if self.mode == "teleop":
+            return Constant(0.0, 0.0, name="teleop")
         if self.mode == "profile":
             if self.profile not in PROFILES:
                 raise ValueError(f"unknown profile {self.profile!r}")
             return PROFILES[self.profile]()
         if self.mode == "piecewise_linear":
             return PiecewiseLinear(self.points)
+        if self.mode == "path":
+            if self.path is None:
+                raise ValueError("mode path needs a path")
+            return Constant(0.0, 0.0, name="path")
         raise ValueError(f"unknown reference mode {self.mode!r}")
 
 
@@ -62,11 +75,18 @@ def _toward(value: float, target: float, step: float) -> float:
 class ReferenceGenerator:
     """Owned by the loop: one :meth:`next` per tick gives the reference for that tick."""
 
-    def __init__(self, T: float, limits: ReferenceLimits | None = None) -> None:
+    def __init__(
+        self,
+        T: float,
+        limits: ReferenceLimits | None = None,
+        teleop_timeout: float = DEFAULT_TIMEOUT,
+    ) -> None:
         self.T = T
         self.limits = limits or ReferenceLimits()
         self.setting = ReferenceSetting()
         self._profile: VelocityProfile = self.setting.build()
+        self.teleop = DeadMan(teleop_timeout)  # fed by the API's teleop commands
+        self.path: PathFollower | None = None  # mode "path"
         self._t = 0.0  # time since the setting was applied, s
         self.robot = ReferenceRobot()
         self.v = 0.0
@@ -74,22 +94,37 @@ class ReferenceGenerator:
         self.rate_limited = False
 
     def apply(self, setting: ReferenceSetting) -> None:
-        """Take a new setting at a tick boundary; a profile starts from its t = 0."""
+        """Take a new setting at a tick boundary; a profile starts from its t = 0, a path
+        from where the reference robot is at its first running tick."""
         self.apply_profile(setting.build())
+        if setting.mode == "path":
+            assert setting.path is not None  # build() checked
+            self.path = self._follower(setting.path)
         self.setting = setting
 
     def apply_profile(self, profile: VelocityProfile) -> None:
         """Follow ``profile`` from its t = 0 (the offline experiments use this directly)."""
         self._profile = profile
         self._t = 0.0
+        self.path = None
+
+    def _follower(self, spec: PathSpec) -> PathFollower:
+        lim = self.limits
+        return PathFollower(
+            spec, PathLimits(lim.v_max, lim.omega_max, lim.a_max, lim.alpha_max), self.T
+        )
 
     def restart_at(self, pose: FloatArray) -> None:
-        """Put the reference robot at the robot's pose, at rest (on start)."""
+        """Put the reference robot at the robot's pose, at rest (on start); a path begins
+        again, from there."""
         self.robot.reset(float(pose[0]), float(pose[1]), float(pose[2]))
         self.v = self.omega = 0.0
+        if self.path is not None:
+            self.path = self._follower(self.path.spec)
 
     def hold(self) -> Reference:
         """The reference while not running: where the robot is told to stay."""
+        self.teleop.update()  # commands and the dead-man go on (what the page is told)
         self.v = self.omega = 0.0
         self.robot.set_velocity(0.0, 0.0)
         return self.robot.reference()
@@ -105,7 +140,14 @@ class ReferenceGenerator:
             self.robot.advance(skipped * self.T)
             self._t += skipped * self.T
         dt = (1 + skipped) * self.T
-        v_t, w_t = self._profile(self._t)
+        v_tele, w_tele = self.teleop.update()
+        robot = self.robot
+        if self.path is not None:
+            v_t, w_t = self.path.steer(robot.x, robot.y, robot.theta, self.v)
+        elif self.setting.mode == "teleop":
+            v_t, w_t = v_tele, w_tele
+        else:
+            v_t, w_t = self._profile(self._t)
         v_t = max(-lim.v_max, min(lim.v_max, v_t))
         w_t = max(-lim.omega_max, min(lim.omega_max, w_t))
         v = _toward(self.v, v_t, lim.a_max * dt)

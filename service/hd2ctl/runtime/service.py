@@ -47,6 +47,7 @@ from hd2ctl.runtime.phase import PhaseLock
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
 from hd2ctl.runtime.telemetry import TelemetryHub, rounded
+from hd2ctl.runtime.teleop import TeleopCommand
 from hd2ctl.types import Command, Geometry, Measurement, Reference
 
 log = logging.getLogger(__name__)
@@ -177,7 +178,7 @@ class ControlService:
         self.engine = build_engine(self.geometry, self.T, self.settings, ctl.controller, seed=0)
         r = config.reference
         self.reference = ReferenceGenerator(
-            self.T, ReferenceLimits(r.v_max, r.omega_max, r.a_max, r.alpha_max)
+            self.T, ReferenceLimits(r.v_max, r.omega_max, r.a_max, r.alpha_max), r.teleop_timeout
         )
         self.machine = StateMachine()
         self.loop = FixedPeriodLoop(self.T)
@@ -221,6 +222,7 @@ class ControlService:
         self.local_address: tuple[str, int] | None = None
         self.events: list[Event] = []  # the last 500, oldest first
         self._event_seq = 0
+        self.reference.teleop.on_event = lambda d: self._event(self.now(), "teleop", d)
 
     # --- life cycle (any thread) ------------------------------------------------------------
     def attach(self, sink: TickSink) -> None:
@@ -253,6 +255,11 @@ class ControlService:
             self._estop_flag.set()
         self._requests.put((request, fut))
         return fut
+
+    def teleop(self, command: TeleopCommand) -> None:
+        """A driver's command (any thread): taken by the loop at its next tick, through the
+        dead-man (runtime/teleop.py)."""
+        self.reference.teleop.offer(command)
 
     # --- snapshots (any thread) -------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -609,6 +616,7 @@ class ControlService:
             "omega": s.omega,
             "profile": s.profile,
             "points": [list(p) for p in s.points],
+            "path": None if s.path is None else s.path.to_json(),
             "limits": dataclasses.asdict(self.reference.limits),
         }
 
@@ -635,6 +643,8 @@ class ControlService:
             "phase_lead_s": None if self.phase is None else self.phase.lead,
             "geometry": {"r": self.geometry.r, "R": self.geometry.R},
             "start_refusal": self._start_refusal(),
+            "teleop": self.reference.teleop.snapshot(),
+            "path": None if self.reference.path is None else self.reference.path.progress(),
         }
         self._status = st
         return st

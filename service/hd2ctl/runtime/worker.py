@@ -34,6 +34,7 @@ from hd2ctl.runtime.recording import RecordingFeed
 from hd2ctl.runtime.safety import TransitionRefusedError
 from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
 from hd2ctl.runtime.telemetry import drain
+from hd2ctl.runtime.teleop import TeleopCommand
 
 log = logging.getLogger("hd2ctl.worker")
 
@@ -257,6 +258,12 @@ def run_worker(
                 continue
             if msg.get("type") == "shutdown":
                 break
+            if msg.get("type") == "teleop":  # a driver's command: no reply (dead-man's input)
+                try:
+                    service.teleop(TeleopCommand.from_json(msg["command"]))
+                except (ValueError, TypeError, KeyError) as exc:
+                    log.warning("teleop command dropped: %s", exc)
+                continue
             if msg.get("type") != "request":
                 continue
             request_id = int(msg.get("id", -1))

@@ -1,0 +1,247 @@
+"""Teleoperation in the API process: one driver at a time, over the WebSocket /ws/teleop
+(docs/api.md, "Teleop").
+
+Every page that opens the socket sees who holds the teleop; only the holder's commands go on
+to the control process, where the dead-man watches them (runtime/teleop.py). A page takes the
+teleop with a ``claim`` (the token, when the service has one); while another page holds it,
+only an explicit ``claim`` with ``takeover`` takes it, and the page that lost it is told so
+(``lost``) and its commands are refused from then on. Two pages driving at once would make
+the robot ratchet between their commands. The e-stop is not here: ``POST /api/estop`` stays
+open to every client.
+
+Everything here runs in the API process's event loop (no locks). The control process hears
+of a closed socket, a hidden page and a take-over as a stop command, at once; the timeout
+catches what this process cannot say (it stalled, or died).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import itertools
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+from urllib.parse import urlsplit
+
+from fastapi import APIRouter, WebSocket
+from pydantic import ValidationError
+
+from hd2ctl.api.schemas import (
+    TELEOP_MESSAGE,
+    TeleopClaim,
+    TeleopDrive,
+    TeleopStop,
+    error_loc_msg,
+)
+from hd2ctl.config import ServiceConfig
+from hd2ctl.runtime.teleop import SEND_RATE_HZ, TeleopCommand
+
+_NAME = re.compile(r"[^A-Za-z0-9 _.\-]")
+
+
+class TeleopHandle(Protocol):
+    """What teleop needs of the control side (ControlService or ControlClient)."""
+
+    def teleop(self, command: TeleopCommand) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
+@dataclass(eq=False)
+class _Page:
+    """One open /ws/teleop socket."""
+
+    session: str  # "name#n": how the other pages and the events name it
+    outbox: asyncio.Queue[dict[str, Any]] = field(default_factory=asyncio.Queue)
+
+
+class TeleopDesk:
+    """Who holds the teleop, and the forwarding of the holder's commands."""
+
+    def __init__(self, service: TeleopHandle, token: str) -> None:
+        self._service = service
+        self._token = token
+        self._ids = itertools.count(1)
+        self.pages: list[_Page] = []
+        self.holder: _Page | None = None
+
+    def join(self, name: str) -> _Page:
+        page = _Page(f"{name}#{next(self._ids)}")
+        self.pages.append(page)
+        return page
+
+    def leave(self, page: _Page) -> None:
+        """The page's socket closed: a holder's command stops now (``closed``)."""
+        self.pages.remove(page)
+        if self.holder is page:
+            self._stop(page, "closed")
+            self._set_holder(None)
+
+    def handle(self, page: _Page, message: TeleopClaim | TeleopDrive | TeleopStop) -> None:
+        if isinstance(message, TeleopClaim):
+            self._claim(page, message)
+        elif isinstance(message, TeleopDrive):
+            if self.holder is not page:
+                held = "nobody holds it" if self.holder is None else f"{self.holder.session} does"
+                self.error(
+                    page,
+                    ["type"],
+                    f"this page does not hold the teleop ({held}): claim it first"
+                    + ("" if self.holder is None else ", with takeover to take it over"),
+                    seq=message.seq,
+                )
+                return
+            self._service.teleop(TeleopCommand(page.session, message.seq, message.v, message.omega))
+        elif self.holder is page:  # a stop; from another page it has nothing to stop
+            self._stop(page, message.reason)
+            if message.reason == "released":
+                self._set_holder(None)
+
+    def state(self, page: _Page) -> dict[str, Any]:
+        holder = None if self.holder is None else self.holder.session
+        return {"type": "holder", "holder": holder, "you": self.holder is page}
+
+    def _claim(self, page: _Page, claim: TeleopClaim) -> None:
+        if self._token and not hmac.compare_digest(
+            (claim.token or "").encode(), self._token.encode()
+        ):
+            self.error(page, ["token"], "a valid token is required to drive (service.token)")
+            return
+        old = self.holder
+        if old is page:
+            page.outbox.put_nowait(self.state(page))
+            return
+        if old is not None and not claim.takeover:
+            self.error(
+                page,
+                ["takeover"],
+                f"{old.session} holds the teleop: claim with takeover to take it over",
+            )
+            return
+        if old is not None:
+            self._stop(old, "takeover")
+            old.outbox.put_nowait({"type": "lost", "by": page.session})
+        self._set_holder(page)
+
+    def _stop(self, page: _Page, reason: str) -> None:
+        self._service.teleop(TeleopCommand(page.session, 0, stop=reason))
+
+    def _set_holder(self, page: _Page | None) -> None:
+        self.holder = page
+        for p in self.pages:
+            p.outbox.put_nowait(self.state(p))
+
+    @staticmethod
+    def error(page: _Page, loc: list[str | int], msg: str, seq: int | None = None) -> None:
+        page.outbox.put_nowait({"type": "error", "loc": loc, "msg": msg, "seq": seq})
+
+
+def same_origin(origin: str | None, host: str | None, allowed: tuple[str, ...]) -> bool:
+    """A browser's socket from a page of this service (or of a configured CORS origin); a
+    client that sends no Origin (not a browser) is let in: the token guards the driving."""
+    if origin is None:
+        return True
+    if origin in allowed:
+        return True
+    return host is not None and urlsplit(origin).netloc.lower() == host.lower()
+
+
+def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
+    """GET /api/teleop and the WebSocket /ws/teleop."""
+    desk = TeleopDesk(service, config.service.token)
+    ref = config.reference
+    limits = {"v_max": ref.v_max, "omega_max": ref.omega_max}
+    router = APIRouter()
+
+    @router.get("/api/teleop", tags=["reference"])
+    async def get_teleop() -> dict[str, Any]:
+        """Who holds the teleop (null: nobody), the pages connected, the dead-man's figures
+        from the control process."""
+        return {
+            "holder": None if desk.holder is None else desk.holder.session,
+            "pages": len(desk.pages),
+            "rate_hz": SEND_RATE_HZ,
+            "timeout_s": ref.teleop_timeout,
+            "dead_man": service.status().get("teleop"),
+        }
+
+    @router.websocket("/ws/teleop")
+    async def ws_teleop(ws: WebSocket) -> None:
+        """Drive the reference (mode "teleop"): docs/api.md, "Teleop"."""
+        if not same_origin(
+            ws.headers.get("origin"), ws.headers.get("host"), config.service.cors_origins
+        ):
+            await ws.close(code=1008, reason="the teleop socket is open to this service's pages")
+            return
+        await ws.accept()
+        name = _NAME.sub("", ws.query_params.get("name", "client"))[:32] or "client"
+        page = desk.join(name)
+        page.outbox.put_nowait(
+            {
+                "type": "hello",
+                "session": page.session,
+                "rate_hz": SEND_RATE_HZ,
+                "timeout_s": ref.teleop_timeout,
+                "limits": limits,
+                "token_required": bool(config.service.token),
+                **{k: v for k, v in desk.state(page).items() if k != "type"},
+            }
+        )
+        sender = asyncio.create_task(_send_all(ws, page))
+        sender.add_done_callback(lambda t: t.cancelled() or t.exception())
+        try:
+            await _receive_all(ws, page, desk, limits, sender.done)
+        finally:
+            desk.leave(page)
+            sender.cancel()
+
+    return router
+
+
+async def _send_all(ws: WebSocket, page: _Page) -> None:
+    while True:
+        message = await page.outbox.get()
+        await ws.send_text(json.dumps(message))
+
+
+async def _receive_all(
+    ws: WebSocket,
+    page: _Page,
+    desk: TeleopDesk,
+    limits: dict[str, float],
+    closed: Callable[[], bool],
+) -> None:
+    while not closed():
+        try:
+            message = await ws.receive()
+        except (RuntimeError, ConnectionError):
+            return
+        if message["type"] == "websocket.disconnect":
+            return
+        text = message.get("text")
+        if text is None:
+            desk.error(page, [], "messages are JSON text")
+            continue
+        try:
+            parsed = TELEOP_MESSAGE.validate_json(text, context=limits)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            loc, msg = error_loc_msg(first)
+            if first.get("type") == "json_invalid":
+                loc, msg = (), "not valid JSON"
+            elif loc and loc[0] in ("claim", "drive", "stop"):
+                loc = loc[1:]  # the union's tag
+            desk.error(page, list(loc), msg, seq=_seq_of(text))
+            continue
+        desk.handle(page, parsed)
+
+
+def _seq_of(text: str) -> int | None:
+    try:
+        seq = json.loads(text).get("seq")
+    except (ValueError, AttributeError):
+        return None
+    return seq if isinstance(seq, int) else None
