@@ -111,3 +111,24 @@ export function points(textarea) {
   if (pts.length === 0) throw new ParseError(textarea.dataset.loc, "at least one line \"t v omega\"");
   return { points: pts, lines };
 }
+
+/**
+ * Waypoints from a textarea: one "x y" or "x y heading" per line (m, m, rad); blank lines and
+ * lines starting with # are skipped. Returns {points, lines} as points() does.
+ */
+export function pathPoints(textarea) {
+  const pts = [];
+  const lines = [];
+  textarea.value.split("\n").forEach((raw, i) => {
+    const line = raw.trim();
+    if (!line || line.startsWith("#")) return;
+    const vals = line.split(/[\s,]+/).map(Number);
+    if (vals.length < 2 || vals.length > 3 || vals.some((v) => !Number.isFinite(v))) {
+      throw new ParseError(textarea.dataset.loc, `line ${i + 1}: expected "x y" or "x y heading"`);
+    }
+    pts.push(vals);
+    lines.push(i + 1);
+  });
+  if (pts.length === 0) throw new ParseError(textarea.dataset.loc, "at least one line \"x y\"");
+  return { points: pts, lines };
+}

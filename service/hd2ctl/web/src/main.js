@@ -6,8 +6,11 @@
 
 import { api, get, post, put, ApiError, getToken, setToken, onUnauthorized } from "./api.js";
 import { ChartSet } from "./charts.js";
+import { TeleopClient } from "./drive.js";
 import { COLUMNS, FrameDecoder } from "./frames.js";
-import { clearErrors, formatMatrix, matrix, number, ParseError, points, showDetail, showError } from "./forms.js";
+import {
+  clearErrors, formatMatrix, matrix, number, ParseError, pathPoints, points, showDetail, showError,
+} from "./forms.js";
 import { PagePerf } from "./perf.js";
 import { ColumnStore } from "./ring.js";
 import { TelemetryClient } from "./telemetry.js";
@@ -162,6 +165,10 @@ async function pollStatus() {
       b.textContent = `link ${s.link_state}`;
     }
     $("#controller-badge").textContent = s.controller;
+    if (JSON.stringify(s.teleop) !== JSON.stringify(deadMan)) {
+      deadMan = s.teleop || null;
+      showDrive();
+    }
     const v = $("#viewer-link");
     if (s.viewer_url) {
       const port = new URL(s.viewer_url).port;
@@ -279,12 +286,15 @@ for (const r of refForm.querySelectorAll("input[name=mode]")) r.addEventListener
 
 // points[i][j] errors name the textarea, with the textarea's line number
 refForm.rewriteLoc = (path, msg) => {
+  const isPath = refMode() === "path";
+  const field = isPath ? "path_points" : "points";
   if (path[0] === "points" && path.length > 1) {
     const i = Number(path[1]);
     const line = pointLines[i] ?? i + 1;
-    const what = ["t", "v", "ω"][Number(path[2])] || "";
-    return ["points", `line ${line}${what ? ` (${what})` : ""}: ${msg}`];
+    const what = (isPath ? ["x", "y", "heading"] : ["t", "v", "ω"])[Number(path[2])] || "";
+    return [field, `line ${line}${what ? ` (${what})` : ""}: ${msg}`];
   }
+  if (path[0] === "points") return [field, msg];
   return null;
 };
 
@@ -293,16 +303,66 @@ function referenceBody() {
   const f = refForm.elements;
   if (mode === "constant") return { mode, v: number(f.v), omega: number(f.omega) };
   if (mode === "profile") return { mode, profile: f.profile.value };
+  if (mode === "path") {
+    const { points: pts, lines } = pathPoints(f.path_points);
+    pointLines = lines;
+    return { mode, points: pts, speed: number(f.speed), lookahead: number(f.lookahead), loop: f.loop.checked };
+  }
   const { points: pts, lines } = points(f.points);
   pointLines = lines;
   return { mode, points: pts };
 }
+
+// --- paths on the XY chart --------------------------------------------------------------------
+/** The waypoints of the path editor as [[x, y], ...], the lines that do not parse left out. */
+function draftPoints() {
+  const out = [];
+  for (const raw of refForm.elements.path_points.value.split("\n")) {
+    const vals = raw.trim().split(/[\s,]+/).map(Number);
+    if (vals.length >= 2 && vals.length <= 3 && vals.every(Number.isFinite)) out.push([vals[0], vals[1]]);
+  }
+  return out;
+}
+
+function showDraft() {
+  xy.setPath("draft", refMode() === "path" ? draftPoints() : []);
+}
+
+refForm.elements.path_points.addEventListener("input", showDraft);
+for (const r of refForm.querySelectorAll("input[name=mode]")) r.addEventListener("change", showDraft);
+
+const clickButton = $("#btn-path-click");
+function setClickAdding(on) {
+  clickButton.setAttribute("aria-pressed", String(on));
+  xy.canvas.classList.toggle("adding", on);
+}
+clickButton.addEventListener("click", () => setClickAdding(clickButton.getAttribute("aria-pressed") !== "true"));
+$("#btn-path-clear").addEventListener("click", () => {
+  refForm.elements.path_points.value = "";
+  showDraft();
+});
+xy.canvas.addEventListener("click", (ev) => {
+  if (clickButton.getAttribute("aria-pressed") !== "true") return;
+  const p = xy.toWorld(ev);
+  if (!p) return;
+  const ta = refForm.elements.path_points;
+  const line = `${p[0].toFixed(3)} ${p[1].toFixed(3)}`;
+  ta.value = ta.value.trim() ? `${ta.value.replace(/\s+$/, "")}\n${line}` : line;
+  showDraft();
+});
 
 function showReference(r) {
   let text = `in force: ${r.mode}`;
   if (r.mode === "constant") text += ` v = ${r.v} m/s, ω = ${r.omega} rad/s`;
   if (r.mode === "profile") text += ` "${r.profile}"`;
   if (r.mode === "piecewise_linear") text += `, ${r.points.length} points`;
+  if (r.mode === "path" && r.path) {
+    text += `, ${r.path.points.length} points at ${r.path.speed} m/s${r.path.loop ? ", loop" : ""}`;
+  }
+  referenceMode = r.mode;
+  const active = r.mode === "path" && r.path ? r.path.points.map((p) => [p[0], p[1]]) : [];
+  if (JSON.stringify(active) !== JSON.stringify(xy.paths.active)) xy.setPath("active", active);
+  showDrive();
   if (r.limits) text += ` (limits |v| ≤ ${r.limits.v_max}, |ω| ≤ ${r.limits.omega_max})`;
   const el = $("#reference-current");
   if (el.textContent !== text) el.textContent = text;
@@ -345,7 +405,14 @@ async function loadReference() {
     f.omega.value = r.omega;
     if (r.profile) f.profile.value = r.profile;
     if (r.points && r.points.length) f.points.value = r.points.map((p) => p.join(" ")).join("\n");
+    if (r.path) {
+      f.path_points.value = r.path.points.map((p) => p.join(" ")).join("\n");
+      f.speed.value = r.path.speed;
+      f.lookahead.value = r.path.lookahead;
+      f.loop.checked = r.path.loop;
+    }
     showRefMode();
+    showDraft();
     showReference(r);
   } catch {
     // shown again on the next hello
@@ -447,6 +514,64 @@ async function loadRecordings() {
 $("#recording-select").addEventListener("change", showRecording);
 $("#btn-recordings").addEventListener("click", loadRecordings);
 
+// --- drive (teleop) --------------------------------------------------------------------------
+let referenceMode = "";
+let deadMan = null; // GET /api/status's teleop: the control process's dead-man
+
+const teleop = new TeleopClient({ name: "dashboard", getToken, onChange: () => showDrive() });
+
+function showDrive() {
+  const t = teleop;
+  const el = $("#drive-status");
+  let state;
+  let text;
+  if (!t.connected) {
+    state = "off";
+    text = "not connected to the teleop socket (retrying)";
+  } else if (t.you) {
+    state = "you";
+    text = `you drive (this page is ${t.session})`;
+    if (referenceMode && referenceMode !== "teleop") {
+      text += `; the reference is in mode ${referenceMode}, so your commands do not move it: Take the wheel sets teleop`;
+    }
+  } else if (t.lostTo) {
+    state = "lost";
+    text = `you lost the wheel: ${t.lostTo} took it over; your keys do nothing here`;
+  } else if (t.holder) {
+    state = "other";
+    text = `${t.holder} drives; this page's keys do nothing until you take over`;
+  } else {
+    state = "free";
+    text = "nobody drives";
+  }
+  if (t.error) text += ` (${t.error})`;
+  if (el.dataset.drive !== state) el.dataset.drive = state;
+  if (el.textContent !== text) el.textContent = text;
+  const btn = $("#btn-drive");
+  btn.hidden = t.you;
+  btn.disabled = !t.connected;
+  btn.textContent = t.holder && !t.you ? `Take over from ${t.holder}` : "Take the wheel";
+  $("#btn-drive-release").hidden = !t.you;
+  const cmd = t.you
+    ? `command: v ${t.v.toFixed(2)} m/s, ω ${t.omega.toFixed(2)} rad/s (${t.source === "none" ? "no key" : t.source}), ${t.sent} sent`
+    : (t.ignoredKeys ? `${t.ignoredKeys} drive key presses ignored: this page does not hold the wheel` : "");
+  if ($("#drive-command").textContent !== cmd) $("#drive-command").textContent = cmd;
+  let dm = `dead-man: zero after ${Math.round(t.timeoutS * 1000)} ms without a command`;
+  if (deadMan && deadMan.trips) {
+    const trips = Object.entries(deadMan.trips).filter(([, n]) => n > 0).map(([k, n]) => `${k} ${n}`);
+    dm += trips.length ? `; trips: ${trips.join(", ")}` : "; no trips";
+  }
+  if ($("#drive-deadman").textContent !== dm) $("#drive-deadman").textContent = dm;
+}
+
+$("#btn-drive").addEventListener("click", async () => {
+  const r = await act("take the wheel", () => put("/api/reference", { mode: "teleop" }));
+  if (!r) return;
+  showReference(r);
+  teleop.claim(Boolean(teleop.holder) && !teleop.you);
+});
+$("#btn-drive-release").addEventListener("click", () => teleop.release());
+
 // --- token ----------------------------------------------------------------------------------
 function showTokenCard() {
   $("#token-card").hidden = false;
@@ -489,8 +614,10 @@ setInterval(pollStatus, 500);
 setInterval(pollSettings, 2000);
 setInterval(showPerf, 2000);
 telemetry.start();
+teleop.start();
+showDrive();
 requestAnimationFrame(loop);
 
 // for the browser tests and the console
 // (ingest lets the benchmark replay frames at an exact rate, with the socket stopped)
-window.__hd2 = { store, charts: charts.charts, chartSet: charts, xy, perf, telemetry, api, ingest };
+window.__hd2 = { store, charts: charts.charts, chartSet: charts, xy, perf, telemetry, teleop, api, ingest };

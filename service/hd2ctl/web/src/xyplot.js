@@ -1,7 +1,7 @@
 // The XY path on a canvas: real, identified and reference, equal scales on both axes (a circle
 // stays a circle), fitted to the window's data, with the current poses as arrowheads.
 
-import { REAL, IDENT, REF } from "./palette.js";
+import { REAL, IDENT, REF, GREY, SECOND } from "./palette.js";
 
 // drawn in this order: the real path on top, the identified one under it, the reference
 // (dashed, wider) under both, so that where they agree all three still show
@@ -52,7 +52,27 @@ export class XYPlot {
     this.ctx = this.canvas.getContext("2d");
     this.lastRange = null;
     this.frozen = null; // a copy of the window while paused
+    // waypoint paths drawn over the traces: the one in force and the one being edited,
+    // [[x, y], ...] in m (docs/dashboard.md, "Paths")
+    this.paths = { active: [], draft: [] };
+    this.view = null; // the last drawing's transform, for toWorld()
     this.resize();
+  }
+
+  /** Show a path: kind "active" (in force, grey) or "draft" (being edited, dashed purple). */
+  setPath(kind, points) {
+    this.paths[kind] = points || [];
+    this.draw(this.lastRange);
+  }
+
+  /** The point (m) under a mouse event on the canvas, from the last drawing's transform. */
+  toWorld(ev) {
+    if (!this.view) return null;
+    const rect = this.canvas.getBoundingClientRect();
+    const { W, H, cx, cy, s } = this.view;
+    const X = ((ev.clientX - rect.left) * W) / rect.width;
+    const Y = ((ev.clientY - rect.top) * H) / rect.height;
+    return [cx + (X - W / 2) / s, cy - (Y - H / 2) / s];
   }
 
   resize() {
@@ -85,7 +105,7 @@ export class XYPlot {
     let data;
     if (this.frozen) data = this.frozen;
     else if (range) data = this.traces.map((t) => [t.cx, t.cy, t.cth].map((c) => this.store.view(c, range[0], range[1])));
-    else return;
+    else data = this.traces.map(() => [[], [], []]);
     let xmin = Infinity, xmax = -Infinity, ymin = Infinity, ymax = -Infinity;
     this.traces.forEach((t, k) => {
       if (!t.show) return;
@@ -96,6 +116,12 @@ export class XYPlot {
         if (y < ymin) ymin = y; if (y > ymax) ymax = y;
       }
     });
+    for (const pts of [this.paths.active, this.paths.draft]) {
+      for (const [x, y] of pts) {
+        if (x < xmin) xmin = x; if (x > xmax) xmax = x;
+        if (y < ymin) ymin = y; if (y > ymax) ymax = y;
+      }
+    }
     if (!Number.isFinite(xmin)) { xmin = -1; xmax = 1; ymin = -1; ymax = 1; }
     const pad = 28 * this.dpr;
     const span = Math.max(xmax - xmin, ymax - ymin, 1.0) * 1.1;
@@ -103,6 +129,7 @@ export class XYPlot {
     const cx = (xmin + xmax) / 2, cy = (ymin + ymax) / 2;
     const px = (x) => W / 2 + (x - cx) * s;
     const py = (y) => H / 2 - (y - cy) * s;
+    this.view = { W, H, cx, cy, s };
     // grid and labels
     const step = niceStep(Math.max(W, H) / s, 8);
     ctx.lineWidth = 1;
@@ -123,6 +150,9 @@ export class XYPlot {
     }
     ctx.textBaseline = "top";
     for (let g = Math.ceil(ya / step) * step; g <= yb; g += step) ctx.fillText(label(g), 2, py(g) + 2);
+    // waypoint paths under the traces
+    this._drawPath(this.paths.active, GREY, [], px, py, false);
+    this._drawPath(this.paths.draft, SECOND, [4, 4], px, py, true);
     // paths and poses
     this.traces.forEach((t, k) => {
       if (!t.show) return;
@@ -148,6 +178,28 @@ export class XYPlot {
       ctx.globalAlpha = 0.8;
       ctx.fill();
       ctx.globalAlpha = 1;
+    });
+  }
+
+  _drawPath(pts, color, dash, px, py, numbered) {
+    if (!pts.length) return;
+    const ctx = this.ctx;
+    const d = this.dpr;
+    ctx.strokeStyle = color;
+    ctx.fillStyle = color;
+    ctx.lineWidth = 1.5 * d;
+    ctx.setLineDash(dash.map((v) => v * d));
+    ctx.beginPath();
+    ctx.moveTo(px(pts[0][0]), py(pts[0][1]));
+    for (const [x, y] of pts.slice(1)) ctx.lineTo(px(x), py(y));
+    ctx.stroke();
+    ctx.setLineDash([]);
+    ctx.textBaseline = "bottom";
+    pts.forEach(([x, y], i) => {
+      ctx.beginPath();
+      ctx.arc(px(x), py(y), 3.5 * d, 0, 2 * Math.PI);
+      ctx.fill();
+      if (numbered) ctx.fillText(String(i + 1), px(x) + 5 * d, py(y) - 3 * d);
     });
   }
 }
