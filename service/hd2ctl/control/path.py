@@ -8,17 +8,21 @@ robot drives from where it is when the path begins through the points in order:
   L further along the polyline than the reference robot's own progress (its projection on the
   polyline), and the curvature that reaches it on a circular arc is
 
-      kappa = 2 sin(alpha) / max(d, L/2)                                        (eq. 14c)
+      kappa = 2 sin(alpha) / d                                                   (eq. 14c)
 
-  alpha the carrot's bearing from the heading, d its distance; omega = v kappa;
+  alpha the carrot's bearing from the heading, d its distance; omega = v kappa. The
+  look-ahead is at least 0.3 s of travel at the path's speed, L_eff = max(L, 0.3 s speed)
+  (eq. 14e);
+* every corner ahead within braking distance bounds the speed (eq. 14d), so that the turn
+  rate it needs stays within omega_max and its growth within alpha_max;
 * where that needs a turn rate above omega_max it goes slower (v = omega_max / |kappa|): the
   curvature, not the turn rate, is what the path keeps;
 * a carrot behind it (|alpha| > pi/2, as at the start of a leg pointing away) makes it turn in
   place toward it first;
 * it stops at the last point (unless ``loop``) and at every point that has a heading, where it
   turns in place to that heading before it goes on; the approach follows
-  v <= sqrt(2 a_stop r), r the arc length left, a_stop half of a_max, so the rate limit of the
-  reference never has to cut the stop short.
+  v <= sqrt(2 a_stop r), r the path left (at least the straight distance to the stop), a_stop
+  half of a_max, so the rate limit of the reference never has to cut the stop short.
 
 Why pure pursuit and not a spline: it is a feedback law on the reference robot's own pose,
 so the reference robot stays the unicycle integrated from (v, omega) through the same speed
@@ -26,8 +30,8 @@ and acceleration limits as in every other mode, and where a limit bites it lags 
 back to the path instead of drifting off a precomputed curve; and its omega is continuous
 along the path (the carrot moves continuously around a corner), which the tracking
 controllers follow far better than the curvature steps of a line-and-arc path. The price is
-that it cuts corners: for a right angle the reference passes inside the corner point by
-about 0.3 L (docs/api.md gives the measured figure).
+that it cuts corners: at a right angle the reference passes within 0.25 L_eff of the polyline
+(0.21 L_eff measured: 4.2 cm with the default L = 0.2 m; tests/unit/test_path.py).
 
 Nothing here reads the plant: only the reference limits and the path.
 """
@@ -43,9 +47,10 @@ MIN_SPACING: Final = 0.01  # m, between consecutive points (and last -> first in
 MAX_POINTS: Final = 1000
 MAX_COORDINATE: Final = 1000.0  # m
 DEFAULT_LOOKAHEAD: Final = 0.2  # m
-MIN_LOOKAHEAD: Final = 0.05  # m
+MIN_LOOKAHEAD: Final = 0.1  # m
 MAX_LOOKAHEAD: Final = 5.0  # m
 ARRIVED: Final = 5e-4  # m of path left at which a stop is reached
+LOOKAHEAD_TIME: Final = 0.3  # s: the look-ahead is at least this much travel at the path's speed
 HEADING_TOLERANCE: Final = 1e-3  # rad: a turn in place is done within it
 
 
@@ -217,6 +222,11 @@ class PathFollower:
         self.spec = spec
         self.limits = limits
         self.T = T  # the tick, s: the speed the rate limit lets the reference reach in it
+        # the look-ahead in use: L, or 0.3 s of travel at the path's speed where that is longer
+        # (eq. 14e): pure pursuit's lateral dynamics have a natural frequency of about
+        # sqrt(2) v / L, and with the reference's turn rate limited in acceleration a shorter
+        # look-ahead at speed oscillates about the path
+        self.lookahead = max(spec.lookahead, LOOKAHEAD_TIME * spec.speed)
         self._track: _Track | None = None  # made at the first steer, where the robot is
         self.seg = 0  # the segment the progress is on
         self.s = 0.0  # progress: arc length of the reference robot's projection, m
@@ -258,6 +268,9 @@ class PathFollower:
         self._project(x, y)
         s_end = math.inf if self.stop is None else track.S(self.stop)
         left = s_end - self.s
+        if self.stop is not None:  # off the polyline, the stop may be further than the path
+            sx, sy = track.vertex(self.stop)
+            left = max(left, math.hypot(sx - x, sy - y))
         if left <= ARRIVED:
             self.stops_reached += 1
             assert self.stop is not None
@@ -266,14 +279,14 @@ class PathFollower:
             else:
                 self.done = True
             return 0.0, 0.0
-        cx, cy = track.point_at(min(self.s + self.spec.lookahead, s_end), self.seg)
+        cx, cy = track.point_at(min(self.s + self.lookahead, s_end), self.seg)
         dx, dy = cx - x, cy - y
         d = math.hypot(dx, dy)
         alpha = _wrap(math.atan2(dy, dx) - theta) if d > 0 else 0.0
         if abs(alpha) > math.pi / 2:  # the carrot is behind: turn toward it in place
             w = min(lim.omega_max, math.sqrt(2 * alpha_stop * abs(alpha)))
             return 0.0, math.copysign(w, alpha)
-        kappa = 2 * math.sin(alpha) / max(d, 0.5 * self.spec.lookahead)  # eq. 14c
+        kappa = 2 * math.sin(alpha) / d  # eq. 14c: the arc through the carrot
         v = min(self.spec.speed, lim.v_max, math.sqrt(2 * a_stop * left), self._corner_speed())
         if abs(kappa) * v > lim.omega_max:
             v = lim.omega_max / abs(kappa)
@@ -295,7 +308,7 @@ class PathFollower:
         """
         track = self._track
         assert track is not None
-        lim, L = self.limits, self.spec.lookahead
+        lim, L = self.limits, self.lookahead
         a_stop = 0.5 * lim.a_max
         horizon = self.spec.speed**2 / (2 * a_stop) + L
         v = math.inf
@@ -304,10 +317,11 @@ class PathFollower:
             r = track.S(i) - self.s
             if r > horizon:
                 break
-            (ax, ay), (bx, by), (cx, cy) = track.vertex(i - 1), track.vertex(i), track.vertex(i + 1)
+            (ax, ay), (bx, by) = track.vertex(i - 1), track.vertex(i)
+            cx, cy = track.vertex(i + 1)
             phi = abs(_wrap(math.atan2(cy - by, cx - bx) - math.atan2(by - ay, bx - ax)))
             kappa_c = 2 * math.tan(min(phi, 3.1) / 2) / L
-            if kappa_c > 0:
+            if kappa_c > 0 and track.S(i) > track.S(i - 1):  # (no corner after a start on P1)
                 v_c = min(lim.omega_max / kappa_c, math.sqrt(lim.alpha_max * L / (2 * kappa_c)))
                 v = min(v, math.sqrt(v_c * v_c + 2 * a_stop * max(0.0, r - 0.5 * L)))
             i += 1
