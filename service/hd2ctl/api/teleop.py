@@ -230,8 +230,12 @@ async def _receive_all(
         except ValidationError as exc:
             first = exc.errors()[0]
             loc, msg = error_loc_msg(first)
-            if first.get("type") == "json_invalid":
+            kind = first.get("type")
+            if kind == "json_invalid":
                 loc, msg = (), "not valid JSON"
+            elif kind in ("union_tag_invalid", "union_tag_not_found"):
+                expected = (first.get("ctx") or {}).get("expected_tags", "")
+                loc, msg = ("type",), f"must be one of {expected}"
             elif loc and loc[0] in ("claim", "drive", "stop"):
                 loc = loc[1:]  # the union's tag
             desk.error(page, list(loc), msg, seq=_seq_of(text))
