@@ -19,6 +19,7 @@ from typing import Any, NoReturn
 
 import httpx
 import pytest
+from websockets.sync.client import ClientConnection, connect
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -224,6 +225,44 @@ def start_running(
         if time.monotonic() > t_end:
             raise AssertionError(f"start refused for {timeout:g} s: {r.status_code} {r.text}")
         time.sleep(0.1)
+
+
+class TeleopPage:
+    """A /ws/teleop client, as a page of the dashboard speaks it."""
+
+    def __init__(self, url: str, name: str = "test", **kw: Any) -> None:
+        self.ws: ClientConnection = connect(
+            url.replace("http://", "ws://") + f"/ws/teleop?name={name}", **kw
+        )
+        self.hello = self.recv("hello")
+        self.session = self.hello["session"]
+        self.seq = 0
+
+    def send(self, **msg: Any) -> None:
+        self.ws.send(json.dumps(msg))
+
+    def recv(self, kind: str, timeout: float = 3.0) -> dict[str, Any]:
+        """The next message of type ``kind`` (others skipped)."""
+        t_end = time.monotonic() + timeout
+        while True:
+            msg: dict[str, Any] = json.loads(
+                self.ws.recv(timeout=max(0.01, t_end - time.monotonic()))
+            )
+            if msg["type"] == kind:
+                return msg
+
+    def claim(self, **kw: Any) -> None:
+        self.send(type="claim", **kw)
+
+    def drive(self, v: float, omega: float = 0.0, t: float | None = None) -> None:
+        """One command; ``t`` (when it was sent, on this process's monotonic clock) lets the
+        service drop a backlog."""
+        self.seq += 1
+        extra = {} if t is None else {"t": t}
+        self.send(type="drive", seq=self.seq, v=v, omega=omega, **extra)
+
+    def close(self) -> None:
+        self.ws.close()
 
 
 def emulator_truth(emu: Emulator, since: float = 0.0) -> tuple[Any, float]:

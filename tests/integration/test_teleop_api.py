@@ -5,7 +5,6 @@ invalid paths naming the field and the bound."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import subprocess
 import time
@@ -16,9 +15,8 @@ from typing import Any
 import httpx
 import pytest
 from websockets.exceptions import InvalidStatus
-from websockets.sync.client import ClientConnection, connect
 
-from support import Service, service, start_running
+from support import Service, TeleopPage, service, start_running
 
 pytestmark = pytest.mark.integration
 
@@ -47,41 +45,6 @@ def api(svc: Service) -> Iterator[httpx.Client]:
         c.put("/api/reference", json={"mode": "constant", "v": 0, "omega": 0})
 
 
-class Page:
-    """A /ws/teleop client, as a page of the dashboard speaks it."""
-
-    def __init__(self, url: str, name: str = "test", **kw: Any) -> None:
-        self.ws: ClientConnection = connect(
-            url.replace("http://", "ws://") + f"/ws/teleop?name={name}", **kw
-        )
-        self.hello = self.recv("hello")
-        self.session = self.hello["session"]
-        self.seq = 0
-
-    def send(self, **msg: Any) -> None:
-        self.ws.send(json.dumps(msg))
-
-    def recv(self, kind: str, timeout: float = 3.0) -> dict[str, Any]:
-        """The next message of type ``kind`` (others skipped)."""
-        t_end = time.monotonic() + timeout
-        while True:
-            msg: dict[str, Any] = json.loads(
-                self.ws.recv(timeout=max(0.01, t_end - time.monotonic()))
-            )
-            if msg["type"] == kind:
-                return msg
-
-    def claim(self, **kw: Any) -> None:
-        self.send(type="claim", **kw)
-
-    def drive(self, v: float, omega: float = 0.0) -> None:
-        self.seq += 1
-        self.send(type="drive", seq=self.seq, v=v, omega=omega)
-
-    def close(self) -> None:
-        self.ws.close()
-
-
 def teleop_state(c: httpx.Client) -> dict[str, Any]:
     teleop: dict[str, Any] = c.get("/api/status").json()["teleop"]
     return teleop
@@ -91,7 +54,7 @@ def trips(c: httpx.Client) -> dict[str, int]:
     return dict(teleop_state(c)["trips"])
 
 
-def drive_for(page: Page, seconds: float, v: float, omega: float = 0.0) -> None:
+def drive_for(page: TeleopPage, seconds: float, v: float, omega: float = 0.0) -> None:
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:
         page.drive(v, omega)
@@ -102,7 +65,7 @@ def test_the_token_guards_the_claim(tmp_path: Path) -> None:
     # first in the file: before the module's service starts (two starting at once on the
     # loaded 2-core VM take longer than the harness waits)
     with service(tmp_path, "--no-record", env={"HD2CTL_TOKEN": TOKEN}) as s:
-        page = Page(s.url)
+        page = TeleopPage(s.url)
         try:
             assert page.hello["token_required"] is True
             page.claim()
@@ -116,7 +79,7 @@ def test_the_token_guards_the_claim(tmp_path: Path) -> None:
 
 
 def test_a_page_drives_only_once_it_holds_the_teleop(svc: Service, api: httpx.Client) -> None:
-    page = Page(svc.url)
+    page = TeleopPage(svc.url)
     try:
         assert page.hello["holder"] is None and page.hello["you"] is False
         assert page.hello["rate_hz"] == 20 and page.hello["timeout_s"] == 0.25
@@ -136,7 +99,7 @@ def test_a_page_drives_only_once_it_holds_the_teleop(svc: Service, api: httpx.Cl
 def test_a_second_page_sees_the_holder_and_must_take_over_and_the_first_is_told(
     svc: Service, api: httpx.Client
 ) -> None:
-    a, b = Page(svc.url, "a"), Page(svc.url, "b")
+    a, b = TeleopPage(svc.url, "a"), TeleopPage(svc.url, "b")
     try:
         a.claim()
         assert a.recv("holder")["you"] is True
@@ -167,7 +130,7 @@ def test_a_second_page_sees_the_holder_and_must_take_over_and_the_first_is_told(
 def test_closing_the_holders_socket_stops_its_command_at_once(
     svc: Service, api: httpx.Client
 ) -> None:
-    page = Page(svc.url)
+    page = TeleopPage(svc.url)
     page.claim()
     page.recv("holder")
     drive_for(page, 0.5, 0.3)
@@ -187,7 +150,7 @@ def test_closing_the_holders_socket_stops_its_command_at_once(
 def test_silence_from_the_holder_trips_the_dead_man_after_its_timeout(
     svc: Service, api: httpx.Client
 ) -> None:
-    page = Page(svc.url)
+    page = TeleopPage(svc.url)
     try:
         page.claim()
         page.recv("holder")
@@ -229,7 +192,7 @@ def test_silence_from_the_holder_trips_the_dead_man_after_its_timeout(
 def test_a_teleop_message_out_of_bounds_is_refused_naming_the_field_and_the_bound(
     svc: Service, api: httpx.Client, message: dict[str, Any], loc: list[str], text: str
 ) -> None:
-    page = Page(svc.url)
+    page = TeleopPage(svc.url)
     try:
         page.claim()
         page.recv("holder")
@@ -242,7 +205,7 @@ def test_a_teleop_message_out_of_bounds_is_refused_naming_the_field_and_the_boun
 
 
 def test_nan_in_a_teleop_message_never_reaches_the_loop(svc: Service, api: httpx.Client) -> None:
-    page = Page(svc.url)
+    page = TeleopPage(svc.url)
     try:
         page.claim()
         page.recv("holder")
@@ -258,9 +221,9 @@ def test_nan_in_a_teleop_message_never_reaches_the_loop(svc: Service, api: httpx
 
 def test_a_page_of_another_site_cannot_open_the_teleop_socket(svc: Service) -> None:
     with pytest.raises(InvalidStatus) as exc:
-        Page(svc.url, origin="http://evil.example")  # type: ignore[arg-type]
+        TeleopPage(svc.url, origin="http://evil.example")  # type: ignore[arg-type]
     assert exc.value.response.status_code == 403
-    Page(svc.url, origin=svc.url).close()  # the service's own page
+    TeleopPage(svc.url, origin=svc.url).close()  # the service's own page
 
 
 # --- paths -----------------------------------------------------------------------------------
@@ -336,3 +299,23 @@ def assert_eventually(predicate: Any, timeout: float = 2.0) -> None:
         if time.monotonic() > t_end:
             raise AssertionError("condition not met in time")
         time.sleep(0.02)
+
+
+def test_a_command_later_than_the_dead_man_timeout_is_dropped_as_a_backlog(
+    svc: Service, api: httpx.Client
+) -> None:
+    page = TeleopPage(svc.url)
+    try:
+        page.claim()
+        page.recv("holder")
+        page.drive(0.1, t=time.monotonic())  # delivered at once: the page's fastest
+        assert_eventually(lambda: teleop_state(api)["v"] == 0.1)
+        late = api.get("/api/teleop").json()["late"]
+        page.drive(0.3, t=time.monotonic() - 1.0)  # sent a second ago, by its stamp
+        assert_eventually(lambda: api.get("/api/teleop").json()["late"] == late + 1)
+        page.drive(0.2, t=time.monotonic())
+        assert_eventually(lambda: teleop_state(api)["v"] == 0.2)
+        assert teleop_state(api)["seq"] == page.seq  # the late one was never forwarded...
+        assert teleop_state(api)["stale"] == 0  # ...so the loop did not have to drop it
+    finally:
+        page.close()

@@ -214,6 +214,9 @@ class TeleopDrive(_Model):
     seq: int = Field(ge=0, le=2**53 - 1)
     v: Speed = 0.0
     omega: TurnRate = 0.0
+    t: float | None = Field(
+        None, ge=0.0, le=1e9, description="when it was sent on the sender's clock, s (optional)"
+    )
 
     @model_validator(mode="after")
     def _within_limits(self, info: ValidationInfo) -> TeleopDrive:

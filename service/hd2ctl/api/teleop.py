@@ -20,7 +20,9 @@ import asyncio
 import hmac
 import itertools
 import json
+import math
 import re
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -56,17 +58,26 @@ class _Page:
 
     session: str  # "name#n": how the other pages and the events name it
     outbox: asyncio.Queue[dict[str, Any]] = field(default_factory=asyncio.Queue)
+    # the least (arrival - sent) of its commands that said when they were sent, s: the
+    # offset of its clock plus the fastest delivery (a command later than that by more than
+    # the dead-man's timeout is a backlog, dropped)
+    offset: float = math.inf
 
 
 class TeleopDesk:
     """Who holds the teleop, and the forwarding of the holder's commands."""
 
-    def __init__(self, service: TeleopHandle, token: str) -> None:
+    def __init__(
+        self, service: TeleopHandle, token: str, timeout: float, clock: Callable[[], float]
+    ) -> None:
         self._service = service
         self._token = token
+        self._timeout = timeout
+        self._clock = clock
         self._ids = itertools.count(1)
         self.pages: list[_Page] = []
         self.holder: _Page | None = None
+        self.late = 0  # commands dropped as a backlog (see _Page.offset)
 
     def join(self, name: str) -> _Page:
         page = _Page(f"{name}#{next(self._ids)}")
@@ -94,11 +105,24 @@ class TeleopDesk:
                     seq=message.seq,
                 )
                 return
+            if message.t is not None and self._late(page, message.t):
+                return
             self._service.teleop(TeleopCommand(page.session, message.seq, message.v, message.omega))
         elif self.holder is page:  # a stop; from another page it has nothing to stop
             self._stop(page, message.reason)
             if message.reason == "released":
                 self._set_holder(None)
+
+    def _late(self, page: _Page, sent: float) -> bool:
+        """A command that comes later than the page's fastest by more than the dead-man's
+        timeout: a backlog let through at once after a stall (of this process, or of the
+        network), older than the dead-man would have waited for. Dropped and counted."""
+        delay = self._clock() - sent
+        page.offset = min(page.offset, delay)
+        if delay - page.offset > self._timeout:
+            self.late += 1
+            return True
+        return False
 
     def state(self, page: _Page) -> dict[str, Any]:
         holder = None if self.holder is None else self.holder.session
@@ -151,8 +175,8 @@ def same_origin(origin: str | None, host: str | None, allowed: tuple[str, ...]) 
 
 def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
     """GET /api/teleop and the WebSocket /ws/teleop."""
-    desk = TeleopDesk(service, config.service.token)
     ref = config.reference
+    desk = TeleopDesk(service, config.service.token, ref.teleop_timeout, time.monotonic)
     limits = {"v_max": ref.v_max, "omega_max": ref.omega_max}
     router = APIRouter()
 
@@ -165,6 +189,7 @@ def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
             "pages": len(desk.pages),
             "rate_hz": SEND_RATE_HZ,
             "timeout_s": ref.teleop_timeout,
+            "late": desk.late,
             "dead_man": service.status().get("teleop"),
         }
 

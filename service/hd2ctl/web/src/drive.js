@@ -190,7 +190,9 @@ export class TeleopClient {
     this.omega = Math.round(omega * 1e4) / 1e4;
     this.source = source;
     this.seq += 1;
-    if (this._send({ type: "drive", seq: this.seq, v: this.v, omega: this.omega })) this.sent++;
+    // t: when it was sent (s, this page's clock): the service drops a backlog of old ones
+    const t = Math.round(performance.now()) / 1000;
+    if (this._send({ type: "drive", seq: this.seq, v: this.v, omega: this.omega, t })) this.sent++;
     this.onChange(this);
   }
 
