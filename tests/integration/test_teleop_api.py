@@ -161,7 +161,7 @@ def test_silence_from_the_holder_trips_the_dead_man_after_its_timeout(
         events = api.get("/api/events", params={"limit": 50}).json()
         trip = [e for e in events if e["kind"] == "teleop" and e.get("trip") == "timeout"][-1]
         # measured from the last command's arrival in the control process, to a tick (3 ms)
-        assert 0.25 < trip["silence_s"] < 0.25 + 0.05
+        assert 0.25 <= trip["silence_s"] < 0.25 + 0.05  # (rounded to 0.1 ms)
         assert (trip["v"], trip["omega"]) == (0.3, 0.2)
         metrics = api.get("/metrics").text
         assert "hd2ctl_teleop_deadman_timeout_seconds 0.25" in metrics
