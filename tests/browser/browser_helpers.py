@@ -183,8 +183,14 @@ class Dashboard:
         assert not bad, "console or page errors:\n" + "\n".join(bad)
 
 
-def open_dashboard(browser: Any, base_url: str, **context: Any) -> Dashboard:
+def open_dashboard(
+    browser: Any, base_url: str, *, init_script: str | None = None, **context: Any
+) -> Dashboard:
+    """A page on the dashboard, live; ``init_script`` runs in it before the page's own (a
+    stub of a browser API, say)."""
     ctx = browser.new_context(viewport=VIEWPORT, **context)
+    if init_script is not None:
+        ctx.add_init_script(init_script)
     page = ctx.new_page()
     dash = Dashboard(page, base_url)
 

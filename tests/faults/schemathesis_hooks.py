@@ -10,7 +10,10 @@ rules before it is sent, and touches nothing else (negative cases are sent as ge
 2. a gain matrix given as a 2x2 list: symmetric positive definite, largest eigenvalue <= 1e9 ->
    the diagonal matrix of its diagonal's magnitudes (each in [1e-6, 1e9]);
 3. the EKF block, merged onto the gains in force: p0 <= p_max -> a block that gives p0 or p_max
-   gives both, p_max at least p0 (the in-force value of the other one is not known here).
+   gives both, p_max at least p0 (the in-force value of the other one is not known here);
+4. a path's points at least 0.01 m apart (the last and the first too in a loop), a loop of two
+   points or more -> the points put 5 cm apart on the x axis, their number and headings kept,
+   a second point added to a loop of one.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ def _diagonal(m: list[list[float]]) -> list[list[float]]:
 
 def _within_rules(path: str, body: dict[str, Any]) -> dict[str, Any]:
     body = dict(body)
+    if path == "/api/reference" and body.get("mode") == "path":
+        return _spaced_path(body)
     if path == "/api/reference" and isinstance(body.get("points"), list):
         body["points"] = sorted(body["points"], key=lambda p: p[0])
     if path == "/api/gains":
@@ -44,6 +49,18 @@ def _within_rules(path: str, body: dict[str, Any]) -> dict[str, Any]:
             p_max = ekf.get("p_max") if ekf.get("p_max") is not None else 1e4
             body["ekf"] = {**ekf, "p0": p0, "p_max": max(p0, p_max)}
     return body
+
+
+def _spaced_path(body: dict[str, Any]) -> dict[str, Any]:
+    points = body.get("points")
+    if not isinstance(points, list):
+        return body
+    spaced = [
+        [0.05 * i, 0.0, *(p[2:3] if isinstance(p, list) else [])] for i, p in enumerate(points)
+    ]
+    if body.get("loop") is True and len(spaced) == 1:
+        spaced.append([0.05, 0.0])
+    return {**body, "points": spaced}
 
 
 @schemathesis.hook

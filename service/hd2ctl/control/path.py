@@ -205,6 +205,17 @@ class _Track:
         return ax + f * (bx - ax), ay + f * (by - ay)
 
 
+NO_PATH: Final[dict[str, Any]] = {
+    "active": False,
+    "s_m": None,
+    "point": None,
+    "stops_reached": 0,
+    "turning": False,
+    "done": False,
+}
+"""The progress while no path is followed (the same keys as PathFollower.progress)."""
+
+
 @dataclass(frozen=True, slots=True)
 class PathLimits:
     """What the follower may ask of the reference: the reference limits (SI)."""
@@ -236,8 +247,9 @@ class PathFollower:
         self.stops_reached = 0
 
     def progress(self) -> dict[str, Any]:
-        """JSON-ready: where along the path the reference is."""
+        """JSON-ready: where along the path the reference is (the keys of :data:`NO_PATH`)."""
         return {
+            "active": True,
             "s_m": round(self.s, 6),
             # the index of the point the reference is heading for
             "point": None if self._track is None else self.seg % len(self.spec.points),

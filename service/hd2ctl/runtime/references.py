@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
-from hd2ctl.control.path import PathFollower, PathLimits, PathSpec
+from hd2ctl.control.path import NO_PATH, PathFollower, PathLimits, PathSpec
 from hd2ctl.control.reference import (
     PROFILES,
     Constant,
@@ -121,6 +122,10 @@ class ReferenceGenerator:
         self.v = self.omega = 0.0
         if self.path is not None:
             self.path = self._follower(self.path.spec)
+
+    def path_progress(self) -> dict[str, Any]:
+        """Where the reference is along its path (all keys inactive when there is none)."""
+        return dict(NO_PATH) if self.path is None else self.path.progress()
 
     def hold(self) -> Reference:
         """The reference while not running: where the robot is told to stay."""

@@ -644,7 +644,7 @@ class ControlService:
             "geometry": {"r": self.geometry.r, "R": self.geometry.R},
             "start_refusal": self._start_refusal(),
             "teleop": self.reference.teleop.snapshot(),
-            "path": None if self.reference.path is None else self.reference.path.progress(),
+            "path": self.reference.path_progress(),
         }
         self._status = st
         return st
