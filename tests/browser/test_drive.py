@@ -17,7 +17,7 @@ import pytest
 from browser_helpers import TOKEN, Dashboard, open_dashboard, reset_robot, run_robot, ws_url
 from websockets.sync.client import connect
 
-from support import Service
+from support import Service, TeleopPage
 
 pytestmark = pytest.mark.browser
 
@@ -316,6 +316,15 @@ def test_the_token_guards_driving_from_the_page(open_page: Any, secured_service:
     headers = {"Authorization": f"Bearer {TOKEN}"}
     with secured_service.client(headers=headers) as c:
         reset_robot(c, headers)
+        client = TeleopPage(secured_service.url)  # the socket itself: no claim without it
+        try:
+            assert client.hello["token_required"] is True
+            client.claim()
+            assert client.recv("error")["loc"] == ["token"]
+            client.claim(token="wrong")
+            assert client.recv("error")["loc"] == ["token"]
+        finally:
+            client.close()
         dash.wait_for("() => __hd2.teleop.connected")
         dash.page.click("#btn-drive")  # no token: PUT teleop is a 401, the page asks for it
         dash.page.locator("#token-card").wait_for(state="visible")

@@ -1,7 +1,8 @@
 """Teleop and paths on the real service process (docs/api.md, "Teleop" and "Paths"): one
 holder at a time over /ws/teleop, take-over, the stops the API process sends, the dead-man's
-trips in the events and on /metrics (promtool), the limits and the token, and the 422s of
-invalid paths naming the field and the bound."""
+trips in the events and on /metrics (promtool), the limits and the origin, and the 422s of
+invalid paths naming the field and the bound. (The token: tests/browser/test_drive.py, on the
+browser tests' secured service.)"""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import shutil
 import subprocess
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -19,8 +19,6 @@ from websockets.exceptions import InvalidStatus
 from support import Service, TeleopPage, service, start_running
 
 pytestmark = pytest.mark.integration
-
-TOKEN = "teleop-" + "7" * 24
 
 
 @pytest.fixture(scope="module")
@@ -59,23 +57,6 @@ def drive_for(page: TeleopPage, seconds: float, v: float, omega: float = 0.0) ->
     while time.monotonic() < t_end:
         page.drive(v, omega)
         time.sleep(0.05)
-
-
-def test_the_token_guards_the_claim(tmp_path: Path) -> None:
-    # first in the file: before the module's service starts (two starting at once on the
-    # loaded 2-core VM take longer than the harness waits)
-    with service(tmp_path, "--no-record", env={"HD2CTL_TOKEN": TOKEN}) as s:
-        page = TeleopPage(s.url)
-        try:
-            assert page.hello["token_required"] is True
-            page.claim()
-            assert page.recv("error")["loc"] == ["token"]
-            page.claim(token="wrong")
-            assert page.recv("error")["loc"] == ["token"]
-            page.claim(token=TOKEN)
-            assert page.recv("holder")["you"] is True
-        finally:
-            page.close()
 
 
 def test_a_page_drives_only_once_it_holds_the_teleop(svc: Service, api: httpx.Client) -> None:
