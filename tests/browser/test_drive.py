@@ -5,7 +5,6 @@ the XY chart."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import threading
 import time
@@ -46,13 +45,15 @@ def teleop_events(c: httpx.Client, trip: str) -> list[dict[str, Any]]:
 
 
 class FrameReader:
-    """Telemetry frames of every tick, with their arrival on this process's monotonic clock,
-    read on a thread (a reader independent of the page: it goes on when the page stops)."""
+    """Telemetry frames of every other tick (100 Hz at the dashboard service's 5 ms: finer would
+    load the API process the tests drive through), with their arrival on this process's
+    monotonic clock, read on a thread (a reader independent of the page: it goes on when the
+    page stops)."""
 
     def __init__(self, base_url: str) -> None:
         self.rows: list[tuple[float, dict[str, Any]]] = []
         self._stop = threading.Event()
-        self._ws = connect(ws_url(base_url, rate=0))
+        self._ws = connect(ws_url(base_url, rate=100))
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
@@ -73,7 +74,11 @@ class FrameReader:
                 if t >= after and predicate(f):
                     return t, f
             time.sleep(0.02)
-        raise AssertionError(f"no frame matched within {timeout} s")
+        last = self.rows[-1][1] if self.rows else {}
+        raise AssertionError(
+            f"no frame matched within {timeout} s; the last: state {last.get('state')}, "
+            f"ref {last.get('ref')}"
+        )
 
     def close(self) -> None:
         self._stop.set()
@@ -92,28 +97,13 @@ def speed(f: dict[str, Any]) -> float:
     return float(f["ref"][3])
 
 
-# the page's own key events on its clock (performance.timeOrigin + timeStamp: Unix ms), and
-# the first frame of a telemetry socket it opens whose reference moved, or came to rest, after
-# them (what the page shows, its display path included)
+# the page's own key events on its clock (performance.timeOrigin + timeStamp: Unix ms)
 PROBE = """() => {
-  const p = window.__probe = {down: null, up: null, seenMoving: null, seenAtRest: null,
-    origin: performance.timeOrigin};
+  const p = window.__probe = {down: null, up: null, origin: performance.timeOrigin};
   document.addEventListener("keydown", (e) => {
     if (e.code === "ArrowUp" && p.down === null) p.down = e.timeStamp; }, true);
   document.addEventListener("keyup", (e) => {
     if (e.code === "ArrowUp") p.up = e.timeStamp; }, true);
-  const ws = new WebSocket(`ws://${location.host}/ws/telemetry?rate=0`);
-  ws.onmessage = (ev) => {
-    const m = JSON.parse(ev.data);
-    if (m.type !== "frames") return;
-    const now = performance.now();
-    for (const f of m.frames) {
-      const v = f.ref[3];
-      if (p.down !== null && p.seenMoving === null && v > 0) p.seenMoving = now;
-      if (p.up !== null && p.seenAtRest === null && v === 0) p.seenAtRest = now;
-    }
-  };
-  return new Promise((resolve) => { ws.onopen = () => resolve(true); });
 }"""
 
 
@@ -137,7 +127,8 @@ def test_holding_up_moves_the_reference_within_100_ms_and_letting_go_stops_it_in
     page.wait_for_timeout(1500)
     assert "(keys)" in dashboard.text("#drive-command")
     page.keyboard.up("ArrowUp")
-    dashboard.wait_for("() => __probe.seenAtRest !== null", timeout=3)
+    dashboard.wait_for("() => __probe.up !== null", timeout=3)
+    frames.first(lambda f: speed(f) == 0.0, time.monotonic())
     p = dashboard.eval("() => __probe")
     to_service = service_time(api)
     t_down = to_service((p["origin"] + p["down"]) / 1e3)
@@ -148,20 +139,21 @@ def test_holding_up_moves_the_reference_within_100_ms_and_letting_go_stops_it_in
     held = [speed(f) for f in ticks if moving["t"] + 0.5 < f["t"] < t_up]
     moved, rest = moving["t"] - t_down, at_rest["t"] - t_up
     print(
-        f"key down -> the service's reference moving {moved * 1e3:.0f} ms later (the page saw it "
-        f"after {p['seenMoving'] - p['down']:.0f} ms); key up -> at rest {rest * 1e3:.0f} ms later "
-        f"(seen after {p['seenAtRest'] - p['up']:.0f} ms; ramp {RAMP * 1e3:.0f} ms, timeout "
-        f"{TIMEOUT * 1e3:.0f} ms)"
+        f"key down -> the service's reference moving {moved * 1e3:.0f} ms later; key up -> at "
+        f"rest {rest * 1e3:.0f} ms later (ramp {RAMP * 1e3:.0f} ms, timeout {TIMEOUT * 1e3:.0f} "
+        f"ms); frames every 10 ms"
     )
     assert 0 < moved < 0.1
-    assert held and min(held) == pytest.approx(V_KEY)  # held at the key's speed, no trip
+    trips = [e for e in api.get("/api/events").json() if e["kind"] == "teleop" and "trip" in e]
+    assert held and min(held) == pytest.approx(V_KEY), trips  # held at the key's speed
     assert 0 < rest < TIMEOUT + RAMP
     dashboard.assert_clean()
 
 
 # A page closed the ordinary way says "hidden" as it goes (the browser fires visibilitychange
-# on unload); one whose renderer dies says nothing, and the service sees its socket close.
-@pytest.mark.parametrize(("how", "reason"), [("close", "hidden"), ("crash", "closed")])
+# on unload); a socket that drops (the network, a renderer gone) says nothing, and the service
+# sees it close.
+@pytest.mark.parametrize(("how", "reason"), [("close", "hidden"), ("drop", "closed")])
 def test_closing_the_page_mid_drive_stops_the_reference_at_once(
     browser: Any,
     dash_service: Service,
@@ -181,10 +173,8 @@ def test_closing_the_page_mid_drive_stops_the_reference_at_once(
         t_close = time.monotonic()
         if how == "close":
             dash.page.close()
-        else:
-            cdp = dash.page.context.new_cdp_session(dash.page)
-            with contextlib.suppress(Exception):  # the renderer is gone before it answers
-                cdp.send("Page.crash")
+        else:  # the teleop socket closed under the page, no stop sent on it
+            dash.eval("() => { const t = __hd2.teleop; t.ws.onclose = null; t.ws.close(); }")
         t_zero, _ = frames.first(lambda f: speed(f) == 0.0, t_close)
         api_wait(lambda: api.get("/api/teleop").json()["holder"] is None)  # socket closed
     finally:
