@@ -344,7 +344,8 @@ def test_clicks_on_the_xy_chart_add_waypoints_and_a_bad_one_is_shown_at_its_line
     lines = page.input_value("[name=path_points]").splitlines()
     assert len(lines) == 3
     pts = [[float(v) for v in line.split()] for line in lines]
-    assert pts[1][0] > pts[0][0] and pts[1][1] == pytest.approx(pts[0][1], abs=1e-3)
+    # the same pixel row: the same y up to the 3 decimals the text area is written with
+    assert pts[1][0] > pts[0][0] and pts[1][1] == pytest.approx(pts[0][1], abs=1.5e-3)
     assert pts[2][1] > pts[1][1]  # up the canvas is up in y
     assert dashboard.eval("() => __hd2.xy.paths.draft.length") == 3
     # a point 2 mm from the one before it: the 422 lands on the text area, at its line
