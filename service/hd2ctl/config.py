@@ -16,22 +16,31 @@ one). Every error is a ConfigError that names the variable or the key.
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
+import functools
 import json
 import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_origin
+from typing import TYPE_CHECKING, Any, Literal, get_origin
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 from pydantic.fields import FieldInfo
 
-from hd2ctl.api.schemas import EkfIn, InverseOptimalIn, KinematicIn, SuperTwistingIn
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
+from hd2ctl.bounds import block_values
+from hd2ctl.control.registry import controller_names, gain_blocks
+from hd2ctl.gain_models import FULL, BlockModel
+from hd2ctl.messages.wire import inline_refs
 
 
 class ConfigError(ValueError):
@@ -105,8 +114,13 @@ class EmulatorSection(_Section):
     up_loss: float = Field(0.0, ge=0, le=1)
 
 
+_CONTROLLER: Any = Literal.__getitem__(controller_names())
+
+
 class ControlSection(_Section):
-    controller: Literal["inverse_optimal", "super_twisting"] = "inverse_optimal"
+    controller: _CONTROLLER = Field(
+        "inverse_optimal", description="one of the registry's (control/registry.py)"
+    )
     u_limit: float = Field(24.0, gt=0, le=48.0, description="voltage limit, V")
     scheme: Literal[
         "uncompensated", "aligned", "predicted", "sample_time", "action_time", "action_time_pose"
@@ -162,34 +176,52 @@ class ReferenceSection(_Section):
     alpha_max: float = Field(4.0, gt=0, le=50.0)
 
 
-def _defaults(dc: Any) -> dict[str, Any]:
-    """A gains dataclass's defaults as plain JSON-able values (matrices as nested lists)."""
-    return {
-        k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in dataclasses.asdict(dc).items()
+def _default_block(name: str) -> BlockModel:
+    """A block's model holding the gains dataclass's defaults (matrices as nested lists)."""
+    values = {
+        k: [list(row) for row in v] if isinstance(v, tuple) else v
+        for k, v in block_values(gain_blocks()[name]()).items()
     }
+    return FULL[name](**values)
 
 
-class GainsSection(_Section):
-    """The gains the service starts with. Each table is replaced whole (a key left out of
-    one is an error); a table left out keeps the defaults, which are the gains dataclasses'.
-    The bounds are the API's (docs/api.md); PUT /api/gains changes them at run time."""
+class _GainsBase(_Section):
+    """The gains the service starts with: one table per gains block of the registry
+    (control/registry.py). Each table is replaced whole (a key left out of one is an error,
+    but for the keys that default); a table left out keeps the defaults, which are the gains
+    dataclasses'. The bounds are the API's (docs/api.md); PUT /api/gains changes them at run
+    time."""
 
-    kinematic: KinematicIn = Field(
-        default_factory=lambda: KinematicIn(**_defaults(KinematicGains()))
-    )
-    inverse_optimal: InverseOptimalIn = Field(
-        default_factory=lambda: InverseOptimalIn(**_defaults(InverseOptimalGains()))
-    )
-    super_twisting: SuperTwistingIn = Field(
-        default_factory=lambda: SuperTwistingIn(**_defaults(SuperTwistingGains()))
-    )
-    ekf: EkfIn = Field(default_factory=EkfIn)  # EkfIn's defaults are EkfParams'
-    delay: int = Field(0, ge=0, le=50, description="RHONN delay l, ticks")
+    if TYPE_CHECKING:
+        delay: int = 0  # the RHONN delay l, ticks (declared with the blocks, below)
+
+    def block(self, name: str) -> BlockModel:
+        """The table of the block ``name``."""
+        table = getattr(self, name)
+        if not isinstance(table, BlockModel):
+            raise KeyError(name)
+        return table
 
     @model_validator(mode="after")
-    def _positive_definite(self) -> GainsSection:
-        self.inverse_optimal.to_gains()  # GainError (a ValueError) names the matrix
+    def _valid_gains(self) -> _GainsBase:
+        for name in FULL:
+            self.block(name).to_gains()  # GainError (a ValueError) names the field
         return self
+
+
+if TYPE_CHECKING:
+    GainsSection = _GainsBase
+else:
+    GainsSection = create_model(
+        "GainsSection",
+        __base__=_GainsBase,
+        __doc__=_GainsBase.__doc__,
+        **{
+            name: (model, Field(default_factory=functools.partial(_default_block, name)))
+            for name, model in FULL.items()
+        },
+        delay=(int, Field(0, ge=0, le=50, description="RHONN delay l, ticks")),
+    )
 
 
 class ServiceConfig(_Section):
@@ -207,6 +239,13 @@ class ServiceConfig(_Section):
             if d[section][key]:
                 d[section][key] = "<set>"
         return d
+
+
+def config_json_schema() -> dict[str, Any]:
+    """The JSON Schema of :meth:`ServiceConfig.public` (the recordings' /config channel)."""
+    schema = inline_refs(ServiceConfig.model_json_schema(mode="serialization"))
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    return schema
 
 
 def parse_address(text: str) -> tuple[str, int]:

@@ -23,7 +23,8 @@ from browser_helpers import (
 )
 from websockets.sync.client import connect
 
-from hd2ctl.runtime.telemetry import TelemetryHub
+from hd2ctl.api.hub import FrameHub
+from hd2ctl.messages import Frame, FrameLink, FrameLoop, encode
 from hd2ctl.viewer.scene import pose_of, start_viewer, yaw_quaternion
 from support import Service
 
@@ -101,18 +102,54 @@ def test_viewer_scene_moves_the_robot_with_the_real_pose(secured_service: Servic
 
 
 # --- the scene adapter in-process, on a hub fed by hand -------------------------------------
+def _frame(
+    k: int,
+    x: tuple[float, ...] | None,
+    x_used: tuple[float, ...],
+    xhat: tuple[float | None, ...],
+    ref: tuple[float, ...],
+) -> bytes:
+    """A frame as the control process sends it (the parts the viewer reads set)."""
+    zeros = (0.0,) * 7
+    return encode(
+        Frame(
+            k=k,
+            t=k * 0.003,
+            state="RUNNING",
+            controller="inverse_optimal",
+            x=x,
+            x_used=x_used,
+            xhat=xhat,
+            e_ident=zeros,
+            ref=ref,
+            e_track=(0.0, 0.0, 0.0),
+            ref_used=ref,
+            t_used=None,
+            chi2_ref=(0.0, 0.0),
+            u=(0.0, 0.0),
+            saturated=False,
+            lost=x is None,
+            horizon=0,
+            delay_ticks=0,
+            action_lag_s=None,
+            link=FrameLink("OK", None, None, None, None, None),
+            loop=FrameLoop(0.0, 0),
+        )
+    )
+
+
 def test_scene_places_robot_ghost_and_reference_from_the_latest_frame() -> None:
-    hub = TelemetryHub()
+    hub = FrameHub()
     viewer = start_viewer(hub, 0, rate_hz=60.0)
     try:
         hub.publish(
-            {
-                "k": 1,
-                "x": [1.0, 2.0, 0.5, 0, 0, 0, 0],
-                "x_used": [1.0, 2.0, 0.5, 0, 0, 0, 0],
-                "xhat": [1.1, 2.1, 0.4, 0, 0, 0, 0],
-                "ref": [0.9, 1.9, 0.6, 0.3, 0.0],
-            }
+            _frame(
+                1,
+                x=(1.0, 2.0, 0.5, 0, 0, 0, 0),
+                x_used=(1.0, 2.0, 0.5, 0, 0, 0, 0),
+                xhat=(1.1, 2.1, 0.4, 0, 0, 0, 0),
+                ref=(0.9, 1.9, 0.6, 0.3, 0.0),
+            )
         )
         deadline = time.monotonic() + 2
         while viewer.snapshot()["k"] != 1:
@@ -124,13 +161,13 @@ def test_scene_places_robot_ghost_and_reference_from_the_latest_frame() -> None:
         assert tuple(viewer._ref.position) == pytest.approx((0.9, 1.9, 0.0))
         # a tick without a sample (x null): the robot is drawn at x_used
         hub.publish(
-            {
-                "k": 2,
-                "x": None,
-                "x_used": [1.5, 2.0, 0.5, 0, 0, 0, 0],
-                "xhat": [None, None, None, 0, 0, 0, 0],
-                "ref": [1.0, 1.9, 0.6, 0.3, 0.0],
-            }
+            _frame(
+                2,
+                x=None,
+                x_used=(1.5, 2.0, 0.5, 0, 0, 0, 0),
+                xhat=(None, None, None, 0, 0, 0, 0),
+                ref=(1.0, 1.9, 0.6, 0.3, 0.0),
+            )
         )
         while viewer.snapshot()["k"] != 2:
             assert time.monotonic() < deadline, "the viewer never applied the frame"

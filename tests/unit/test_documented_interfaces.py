@@ -147,3 +147,11 @@ def test_the_example_config_gives_the_gains_in_the_units_of_method_md() -> None:
             assert doc[section_name][key] == getattr(cls(), key)
             checked += 1
     assert checked == 5
+
+
+def test_the_documented_frame_fields_are_the_frame_messages_fields() -> None:
+    from hd2ctl.messages import Frame
+
+    rows = table_after("docs/api.md", "Telemetry frame").rows
+    documented = {key for row in rows for key in code_spans(row[0])}
+    assert documented == set(Frame.__struct_fields__)

@@ -668,7 +668,7 @@ def test_uncompressed_and_lz4_recordings_read_back(tmp_path: Path) -> None:
 
 
 def test_ticks_given_as_encoded_json_read_back_like_ticks_given_as_dicts(tmp_path: Path) -> None:
-    from hd2ctl.runtime.ipc import dumps  # the frame sink's encoder (runtime/worker.py)
+    from hd2ctl.messages import encode as dumps  # the frame sink's encoder (runtime/worker.py)
 
     frames = [frame(i) for i in range(50)]
     frames[7]["e"][0] = math.nan  # the encoder writes null, as the recorder's own does

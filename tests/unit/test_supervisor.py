@@ -16,8 +16,9 @@ import pytest
 
 from hd2ctl.config import ServiceConfig
 from hd2ctl.link.monitor import LinkState
+from hd2ctl.messages import RunAction, Status
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
-from hd2ctl.runtime.service import ControlService, RunAction
+from hd2ctl.runtime.service import ControlService
 
 # --- the state machine -----------------------------------------------------------------------
 
@@ -120,10 +121,10 @@ def test_a_lost_link_faults_a_running_robot() -> None:
 def test_a_lost_link_is_ignored_when_the_guard_is_off_and_when_not_running() -> None:
     svc = _running(fault_on_link_lost=False)
     svc._safety_checks(1.0, fresh=False)
-    assert svc.machine.state is State.RUNNING and svc.events == []
+    assert svc.machine.state is State.RUNNING and not svc.events
     idle = ControlService(ServiceConfig(), ("127.0.0.1", 9))
     idle._safety_checks(1.0, fresh=False)
-    assert idle.machine.state is State.IDLE and idle.events == []
+    assert idle.machine.state is State.IDLE and not idle.events
 
 
 @pytest.mark.parametrize("direction", ["down", "up"])
@@ -297,7 +298,7 @@ def test_start_needs_a_link_that_is_not_lost_and_a_sample() -> None:
     svc.counters.samples = 0  # the monitor OK, but no sample taken in yet
     with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
         svc._apply(RunAction("start"), 0.0)
-    assert svc.events == []
+    assert not svc.events
 
 
 def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() -> None:
@@ -305,7 +306,8 @@ def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() ->
     _link_ok(svc)
     svc.reference.robot.reset(5.0, 6.0, 1.0)  # left elsewhere by a previous run
     status = svc._apply(RunAction("start"), 1.0)
-    assert status["state"] == "RUNNING" and svc.machine.state is State.RUNNING
+    assert isinstance(status, Status) and status.state == "RUNNING"
+    assert svc.machine.state is State.RUNNING
     # the reference robot starts at the robot's pose (the model's state), at rest
     ref = svc.reference.hold()
     np.testing.assert_array_equal([ref.x_r, ref.y_r, ref.theta_r], svc.engine.model.model().x[:3])

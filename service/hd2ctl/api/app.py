@@ -11,13 +11,13 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import hmac
-import json
 import logging
 import math
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, Protocol
 
+import msgspec
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -42,6 +42,8 @@ from hd2ctl.api.bodies import (
     body_schema,
     read_json,
 )
+from hd2ctl.api.client import ControlProcessError, Outcome
+from hd2ctl.api.hub import FrameHub
 from hd2ctl.api.metrics import render_metrics
 from hd2ctl.api.schemas import (
     REFERENCE,
@@ -53,22 +55,33 @@ from hd2ctl.api.schemas import (
     error_detail,
     reference_json_schema,
 )
+from hd2ctl.bounds import GainError, block_values
 from hd2ctl.config import ServiceConfig
-from hd2ctl.control.gains import GainError
-from hd2ctl.runtime.loop import LoopStats
-from hd2ctl.runtime.references import ReferenceSetting
-from hd2ctl.runtime.safety import TransitionRefusedError
-from hd2ctl.runtime.service import (
+from hd2ctl.messages import (
     Estop,
     Event,
+    GainsState,
+    LinkReport,
+    LinkStats,
+    LoopFigures,
+    ReferenceState,
+    RequestFailedError,
+    RequestInvalidError,
     RequestRefusedError,
     Reset,
     RunAction,
     SetGains,
     SetReference,
+    Status,
+    WsAck,
+    WsFrames,
+    WsHello,
+    encode,
+    event_record,
 )
-from hd2ctl.runtime.service import Request as LoopRequest
-from hd2ctl.runtime.telemetry import TelemetryHub
+from hd2ctl.messages import Request as LoopRequest
+from hd2ctl.messages.events import event_record_schema
+from hd2ctl.messages.wire import DecodeError, decoder, schema_components
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +90,7 @@ _REFERENCE_MODES = ("constant", "profile", "piecewise_linear")
 _GAINS = TypeAdapter(GainsIn)
 _BEARER = HTTPBearer(auto_error=False, description="service.token (HD2CTL_TOKEN)")
 _RUN = TypeAdapter(RunIn)
+_ACK = decoder(WsAck)
 # every method a client may send; a path answers 405 with its own Allow list to the others
 _METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS", "TRACE")
 
@@ -111,22 +125,22 @@ class ControlHandle(Protocol):
 
     config: ServiceConfig
     T: float
-    hub: TelemetryHub
+    hub: FrameHub
 
-    def submit(self, request: LoopRequest) -> concurrent.futures.Future[Any]: ...
+    def submit(self, request: LoopRequest) -> concurrent.futures.Future[Outcome]: ...
 
-    def status(self) -> dict[str, Any]: ...
+    def status(self) -> Status: ...
 
-    def link_stats(self) -> dict[str, Any]: ...
+    def link_stats(self) -> LinkStats | None: ...
 
-    def loop_stats(self) -> LoopStats: ...
+    def loop_stats(self) -> LoopFigures: ...
 
-    def gains(self) -> dict[str, Any]: ...
+    def gains(self) -> GainsState: ...
 
-    def reference_state(self) -> dict[str, Any]: ...
+    def reference_state(self) -> ReferenceState: ...
 
     @property
-    def events(self) -> list[Event]: ...
+    def events(self) -> tuple[Event, ...]: ...
 
 
 class Recordings(Protocol):
@@ -152,20 +166,26 @@ class _NoRecordings:
         raise KeyError(recording_id)
 
 
-def _finite_json(value: Any) -> Any:
-    """NaN and infinities as None: JSON has neither."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_json(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite_json(v) for v in value]
-    return value
+class _Message(JSONResponse):
+    """A message of the set as the response body, through its codec (the NaN rule)."""
+
+    def render(self, content: object) -> bytes:
+        return encode(content)
 
 
-def _clean(d: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = _finite_json(d)
-    return out
+# the response bodies' schemas, from the message set (OpenAPI components)
+_RESPONSES: dict[str, object] = {
+    "Status": Status,
+    "ReferenceState": ReferenceState,
+    "GainsState": GainsState,
+    "LinkReport": LinkReport,
+    "LoopFigures": LoopFigures,
+}
+
+
+def _json_response(name: str) -> dict[int | str, dict[str, Any]]:
+    ref = {"$ref": f"#/components/schemas/{name}"}
+    return {200: {"content": {"application/json": {"schema": ref}}}}
 
 
 def create_app(
@@ -234,16 +254,21 @@ def create_app(
         ]
         return JSONResponse({"detail": detail}, status_code=422)
 
-    async def apply(request: LoopRequest) -> Any:
+    async def apply(request: LoopRequest) -> Outcome:
+        """Submit and wait for the loop: 409 refused in this state, 422 a value the loop does
+        not take, 500 (logged) any other failure, 503 no answer in time."""
         fut = service.submit(request)
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), REQUEST_TIMEOUT_S)
         except TimeoutError:
             raise HTTPException(503, "the control loop did not answer in time") from None
-        except (TransitionRefusedError, RequestRefusedError) as exc:
+        except RequestRefusedError as exc:
             raise HTTPException(409, str(exc)) from None
-        except ValueError as exc:  # refused by the loop: the same 422 shape as the schema's
+        except RequestInvalidError as exc:  # the same 422 shape as the schema's
             raise HTTPException(422, error_detail(("body",), str(exc))) from None
+        except (RequestFailedError, ControlProcessError) as exc:
+            log.error("%s failed in the control process: %s", type(request).__name__, exc)
+            raise HTTPException(500, f"the request failed: {exc}") from None
 
     # request bodies are read by read_json (api/bodies.py); their schemas go in here
     bodies: dict[str, dict[str, Any]] = {
@@ -255,12 +280,16 @@ def create_app(
     }
     limits = {"v_max": cfg.reference.v_max, "omega_max": cfg.reference.omega_max}
 
-    def writes(body: str | None, *, auth: bool = True, refusals: bool = True) -> dict[str, Any]:
+    def writes(
+        body: str | None, *, auth: bool = True, refusals: bool = True, ok: str
+    ) -> dict[str, Any]:
         """The route arguments of a write: its body, the token, the answers it can give."""
         responses: dict[int | str, dict[str, Any]] = {
+            **_json_response(ok),
             503: {"model": ErrorOut, "description": "the control loop did not answer in time"},
             **(auth_responses if auth else {}),
         }
+        responses[500] = {"model": ErrorOut, "description": "the request failed (logged)"}
         if refusals:
             responses[409] = {"model": ErrorOut, "description": "refused in the current state"}
         extra: dict[str, Any] = {}
@@ -286,132 +315,137 @@ def create_app(
         }
 
     # --- state -------------------------------------------------------------------------------
-    def status() -> dict[str, Any]:
-        return _clean({**service.status(), "viewer_url": viewer_url, "version": __version__})
+    def status() -> _Message:
+        st = msgspec.structs.replace(service.status(), viewer_url=viewer_url, version=__version__)
+        return _Message(st)
 
-    @app.get("/api/status", tags=["state"])
-    async def get_status() -> dict[str, Any]:
+    @app.get(
+        "/api/status", tags=["state"], response_class=_Message, responses=_json_response("Status")
+    )
+    async def get_status() -> _Message:
         """State machine, addresses, counters."""
         return status()
 
-    @app.get("/api/events", tags=["state"])
-    async def get_events(limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[dict[str, Any]]:
+    @app.get(
+        "/api/events",
+        tags=["state"],
+        response_class=_Message,
+        responses={
+            200: {
+                "content": {
+                    "application/json": {
+                        "schema": {
+                            "type": "array",
+                            "items": {"$ref": "#/components/schemas/EventRecord"},
+                        }
+                    }
+                }
+            }
+        },
+    )
+    async def get_events(limit: Annotated[int, Query(ge=1, le=500)] = 100) -> _Message:
         """The most recent events (state changes, applied requests), oldest first."""
-        return [
-            _finite_json({"t": e.t, "kind": e.kind, **e.detail}) for e in service.events[-limit:]
-        ]
+        return _Message([event_record(e) for e in service.events[-limit:]])
 
     # --- reference -----------------------------------------------------------------------------
-    @app.get("/api/reference", tags=["reference"])
-    async def get_reference() -> dict[str, Any]:
-        return dict(service.reference_state())
+    @app.get(
+        "/api/reference",
+        tags=["reference"],
+        response_class=_Message,
+        responses=_json_response("ReferenceState"),
+    )
+    async def get_reference() -> _Message:
+        return _Message(service.reference_state())
 
-    @app.put("/api/reference", tags=["reference"], **writes("ReferenceIn"))
-    async def put_reference(request: Request) -> dict[str, Any]:
+    @app.put(
+        "/api/reference",
+        tags=["reference"],
+        response_class=_Message,
+        **writes("ReferenceIn", ok="ReferenceState"),
+    )
+    async def put_reference(request: Request) -> _Message:
         """Set the velocity reference; applied at the next tick, rate-limited by a_max.
         ``mode`` picks the variant; |v| and |omega| within the configured limits."""
         body = await read_json(request, REFERENCE, context=limits, tags=_REFERENCE_MODES)
-        setting = ReferenceSetting(
-            mode=body.mode,
-            v=body.v if isinstance(body, ConstantReference) else 0.0,
-            omega=body.omega if isinstance(body, ConstantReference) else 0.0,
-            profile=getattr(body, "profile", None),
-            points=tuple(body.points) if isinstance(body, PiecewiseLinearReference) else (),
+        return _Message(
+            await apply(
+                SetReference(
+                    mode=body.mode,
+                    v=body.v if isinstance(body, ConstantReference) else 0.0,
+                    omega=body.omega if isinstance(body, ConstantReference) else 0.0,
+                    profile=getattr(body, "profile", None),
+                    points=(
+                        tuple(body.points) if isinstance(body, PiecewiseLinearReference) else ()
+                    ),
+                )
+            )
         )
-        result: dict[str, Any] = await apply(SetReference(setting))
-        return result
 
     # --- gains ---------------------------------------------------------------------------------
-    @app.get("/api/gains", tags=["gains"])
-    async def get_gains() -> dict[str, Any]:
-        return dict(service.gains())
+    @app.get(
+        "/api/gains",
+        tags=["gains"],
+        response_class=_Message,
+        responses=_json_response("GainsState"),
+    )
+    async def get_gains() -> _Message:
+        return _Message(service.gains())
 
-    @app.put("/api/gains", tags=["gains"], **writes("GainsIn"))
-    async def put_gains(request: Request) -> dict[str, Any]:
+    @app.put(
+        "/api/gains", tags=["gains"], response_class=_Message, **writes("GainsIn", ok="GainsState")
+    )
+    async def put_gains(request: Request) -> _Message:
         """Change any subset of the gains, the controller, the EKF parameters or the delay l:
         each key left out (or null) keeps its value; each block given is merged onto the gains
         in force and validated whole."""
         body = await read_json(request, _GAINS)
         merged = body.merged(service.gains())
-        request_ = SetGains(
-            controller=body.controller,
-            kinematic=merged["kinematic"].to_gains() if "kinematic" in merged else None,
-            inverse_optimal=(
-                merged["inverse_optimal"].to_gains() if "inverse_optimal" in merged else None
-            ),
-            super_twisting=(
-                merged["super_twisting"].to_gains() if "super_twisting" in merged else None
-            ),
-            ekf=merged["ekf"].to_params() if "ekf" in merged else None,
-            delay=body.delay,
+        # each merged block validated whole here (a matrix not SPD: GainError, 422 naming it)
+        blocks = {name: block_values(model.to_gains()) for name, model in merged.items()}
+        return _Message(
+            await apply(SetGains(controller=body.controller, blocks=blocks, delay=body.delay))
         )
-        result: dict[str, Any] = await apply(request_)
-        return result
 
     # --- run control ---------------------------------------------------------------------------
-    @app.post("/api/run", tags=["run"], **writes("RunIn"))
-    async def post_run(request: Request) -> dict[str, Any]:
+    @app.post("/api/run", tags=["run"], response_class=_Message, **writes("RunIn", ok="Status"))
+    async def post_run(request: Request) -> _Message:
         """start (IDLE -> RUNNING, needs the link OK), stop, or reset_identifier; the status
         after it."""
         body = await read_json(request, _RUN)
         await apply(RunAction(body.action))
         return status()  # the reply's status is in it already (read your writes)
 
-    @app.post("/api/estop", tags=["run"], **writes(None, auth=False, refusals=False))
-    async def post_estop() -> dict[str, Any]:
+    @app.post(
+        "/api/estop",
+        tags=["run"],
+        response_class=_Message,
+        **writes(None, auth=False, refusals=False, ok="Status"),
+    )
+    async def post_estop() -> _Message:
         """E-stop: zero volts and the robot's e-stop latch, from any state. No token needed."""
         await apply(Estop("e-stop requested over HTTP"))
         return status()
 
-    @app.post("/api/estop/reset", tags=["run"], **writes(None))
-    async def post_estop_reset() -> dict[str, Any]:
+    @app.post(
+        "/api/estop/reset", tags=["run"], response_class=_Message, **writes(None, ok="Status")
+    )
+    async def post_estop_reset() -> _Message:
         """Leave STOPPED_BY_ESTOP or FAULT for IDLE (the only way out of either)."""
         await apply(Reset())
         return status()
 
     # --- link and loop -------------------------------------------------------------------------
-    @app.get("/api/link", tags=["link"])
-    async def get_link() -> dict[str, Any]:
-        s = service.link_stats()
-        return _clean(
-            {
-                "state": s.get("state"),
-                "rtt_s": {
-                    k: s.get(f"rtt_{k}_s") for k in ("last", "min", "median", "p95", "p99", "max")
-                },
-                "one_way_s": s.get("one_way_s"),
-                # the robot's clock and each direction's delay (docs/link.md §1.1)
-                "clock": {
-                    "offset_s": s.get("clock_offset_s"),
-                    "skew_ppm": s.get("clock_skew_ppm"),
-                    "exchanges": s.get("clock_exchanges"),
-                },
-                "delay_s": {"up": s.get("delay_up_s"), "down": s.get("delay_down_s")},
-                "loss": {
-                    "down": s.get("down_loss"),
-                    "up": s.get("up_loss"),
-                    "down_window": s.get("down_loss_window"),
-                    "up_window": s.get("up_loss_window"),
-                    # the heavy-loss guard's sequential tests, nats (docs/link.md §2.1)
-                    "down_evidence": s.get("down_loss_evidence"),
-                    "up_evidence": s.get("up_loss_evidence"),
-                },
-                "jitter_s": s.get("jitter_s"),
-                "measurement_age_s": {
-                    "last": s.get("age_last_s"),
-                    "median": s.get("age_median_s"),
-                    "p95": s.get("age_p95_s"),
-                    "max": s.get("age_max_s"),
-                },
-                "dropped_total": s.get("drops", {}),
-                "dropped": s.get("drops_total", 0),
-                "monitor": s,
-            }
-        )
+    @app.get(
+        "/api/link", tags=["link"], response_class=_Message, responses=_json_response("LinkReport")
+    )
+    async def get_link() -> _Message:
+        return _Message(LinkReport.of(service.link_stats()))
 
-    @app.get("/api/loop", tags=["loop"])
-    async def get_loop() -> dict[str, Any]:
-        return _clean(service.loop_stats().as_dict())
+    @app.get(
+        "/api/loop", tags=["loop"], response_class=_Message, responses=_json_response("LoopFigures")
+    )
+    async def get_loop() -> _Message:
+        return _Message(service.loop_stats())
 
     @app.get(
         "/metrics",
@@ -496,6 +530,12 @@ def create_app(
         await _stream(ws, service, rate, window)
 
     _answer_other_methods(app)
+    schemas, components = schema_components(_RESPONSES.values())
+    for name, schema in zip(_RESPONSES, schemas, strict=True):
+        if "$ref" not in schema:  # a type with its own schema (the gains): by its name
+            components[name] = schema
+    bodies.update(components)
+    bodies["EventRecord"] = event_record_schema()
     _document_bodies(app, bodies)
 
     # --- dashboard (last: it takes every path the API does not) ---------------------------------
@@ -585,20 +625,10 @@ async def _stream(ws: WebSocket, service: ControlHandle, rate: float, window: in
     interval = max(T, every * T)
     hub = service.hub
     cursor = hub.count
-    await ws.send_text(
-        json.dumps(
-            {
-                "type": "hello",
-                "period_s": T,
-                "every": every,
-                "window": window,
-                "schema": 1,
-                "version": __version__,
-            }
-        )
-    )
+    hello = WsHello(period_s=T, every=every, window=window, schema=1, version=__version__)
+    await ws.send_text(encode(hello).decode())
     seq = acked = dropped = 0
-    pending: list[dict[str, Any]] = []
+    pending: list[msgspec.Raw] = []
 
     async def read_acks() -> None:
         nonlocal acked
@@ -606,13 +636,11 @@ async def _stream(ws: WebSocket, service: ControlHandle, rate: float, window: in
             message = await ws.receive()
             if message["type"] == "websocket.disconnect":
                 return
-            text = message.get("text")
             try:
-                msg = json.loads(text or "")
-                n = int(msg["seq"]) if msg.get("type") == "ack" else None
-            except (ValueError, TypeError, KeyError, AttributeError):
+                n = _ACK(message.get("text") or "").seq
+            except (DecodeError, TypeError):
                 continue  # not an ack: ignored
-            if n is not None and acked < n <= seq:
+            if acked < n <= seq:
                 acked = n
 
     reader = asyncio.create_task(read_acks())
@@ -631,9 +659,9 @@ async def _stream(ws: WebSocket, service: ControlHandle, rate: float, window: in
             if full or not pending:
                 continue
             seq += 1
-            await ws.send_text(
-                json.dumps({"type": "frames", "seq": seq, "frames": pending, "dropped": dropped})
-            )
+            # the frames' own bytes, joined: no frame is decoded or encoded again here
+            message = encode(WsFrames(seq=seq, frames=pending, dropped=dropped))
+            await ws.send_text(message.decode())
             pending = []
     except (WebSocketDisconnect, RuntimeError, ConnectionError):
         return

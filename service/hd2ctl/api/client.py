@@ -1,10 +1,10 @@
-"""The API process's handle on the control process: the same surface as ControlService
-(submit, status, link_stats, loop_stats, gains, reference_state, events, hub), over the
-socket pair of runtime/ipc.py.
+"""The API process's handle on the control process (:class:`ControlClient`): submit
+requests, read the newest figures and events, the telemetry hub; over the socket pair of
+runtime/ipc.py, in the message set (hd2ctl/messages).
 
-A reader thread receives the control process's datagrams: every frame goes into the local
-TelemetryHub (WebSocket clients and the viewer read from there), snapshots replace the
-cached figures, replies complete the futures that :meth:`ControlClient.submit` returned.
+A reader thread receives the control process's datagrams: every frame's bytes go into the
+local FrameHub (WebSocket clients and the viewer read from there), snapshots replace the
+cached figures, answers complete the futures that :meth:`ControlClient.submit` returned.
 """
 
 from __future__ import annotations
@@ -18,46 +18,72 @@ import socket
 import subprocess
 import sys
 import threading
-from typing import Any
+from dataclasses import dataclass
 
+import msgspec
+
+from hd2ctl.api.hub import FrameHub
 from hd2ctl.config import ServiceConfig
-from hd2ctl.runtime.ipc import MAX_DATAGRAM, dumps, encode_request
-from hd2ctl.runtime.loop import LoopStats
-from hd2ctl.runtime.safety import TransitionRefusedError
-from hd2ctl.runtime.service import Event, Request, RequestRefusedError
-from hd2ctl.runtime.telemetry import TelemetryHub
+from hd2ctl.messages import (
+    Applied,
+    Event,
+    FramesBatch,
+    FromControl,
+    GainsState,
+    LinkStats,
+    LoopFigures,
+    Ready,
+    ReferenceState,
+    Rejected,
+    Request,
+    RequestMessage,
+    Shutdown,
+    Snapshot,
+    Status,
+    encode,
+)
+from hd2ctl.messages.control import ERRORS
+from hd2ctl.messages.wire import DecodeError, union_decoder
 
 log = logging.getLogger(__name__)
+
+MAX_DATAGRAM = 1 << 20  # runtime/ipc.py's
 
 
 class ControlProcessError(RuntimeError):
     """The control process did not start or died."""
 
 
-_WRITTEN = ("status", "gains", "reference")  # the snapshot parts that requests change
+#: What a request gives back: the part of the state it changed.
+Outcome = Status | ReferenceState | GainsState
 
 
-def merge_snapshot(
-    cache: dict[str, Any], snapshot: dict[str, Any], applied_seen: int
-) -> dict[str, Any]:
+def merge_snapshot(cache: Snapshot | None, snapshot: Snapshot, applied_seen: int) -> Snapshot:
     """The API process's new cache when a snapshot arrives (read your writes).
 
     A snapshot says how many requests the control process had applied when it began to read
-    its parts (``applied``); a reply says the count after its own change. A snapshot older
-    than a reply already taken into ``cache`` (``applied < applied_seen``) was built before
+    its parts (``applied``); an answer says the count after its own change. A snapshot older
+    than an answer already taken into ``cache`` (``applied < applied_seen``) was built before
     that change: its status, gains and reference would set the cache back, so those parts
     stay as cached; its other figures (link, loop, events) are taken.
     """
-    if int(snapshot.get("applied", 0)) < applied_seen:
-        return {**snapshot, **{k: cache[k] for k in _WRITTEN if k in cache}}
+    if cache is not None and snapshot.applied < applied_seen:
+        return msgspec.structs.replace(
+            snapshot, status=cache.status, gains=cache.gains, reference=cache.reference
+        )
     return snapshot
+
+
+@dataclass(frozen=True, slots=True)
+class _Pending:
+    future: concurrent.futures.Future[Outcome]
 
 
 class ControlClient:
     def __init__(self, config: ServiceConfig, robot: tuple[str, int]) -> None:
         self.config = config
         self.T = config.service.period
-        self.hub = TelemetryHub()
+        self.hub = FrameHub()
         self._sock, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         self._proc = subprocess.Popen(
             [
@@ -80,27 +106,23 @@ class ControlClient:
         self._proc.stdin.close()
         child.close()
         self._ids = itertools.count(1)
-        self._pending: dict[int, tuple[str, concurrent.futures.Future[Any]]] = {}
+        self._pending: dict[int, _Pending] = {}
         self._lock = threading.Lock()
         self._ready = threading.Event()
-        self._snapshot: dict[str, Any] = {}
-        self._applied = 0  # the control process's count of applied requests, as replies said
-        self._events: list[Event] = []
+        self._first_snapshot = threading.Event()
+        self._snapshot: Snapshot | None = None
+        self._applied = 0  # the control process's count of applied requests, as answers said
+        self._events: tuple[Event, ...] = ()
         self._reader = threading.Thread(target=self._read, name="hd2ctl-ipc", daemon=True)
         self._reader.start()
         if not self._ready.wait(30):
             self.stop()
             raise ControlProcessError("the control process did not start within 30 s")
-        self._wait_snapshot()
-
-    def _wait_snapshot(self) -> None:
-        for _ in range(100):
-            if self._snapshot:
-                return
-            threading.Event().wait(0.02)
+        self._first_snapshot.wait(2.0)
 
     # --- the reader thread ------------------------------------------------------------------
     def _read(self) -> None:
+        read = union_decoder(FramesBatch | FromControl)
         while True:
             try:
                 data = self._sock.recv(MAX_DATAGRAM)
@@ -109,123 +131,120 @@ class ControlClient:
             if not data:
                 break
             try:
-                msg = json.loads(data)
-            except ValueError:
+                msg = read(data)
+            except DecodeError as exc:
+                log.error("the control process sent a datagram that is not a message: %s", exc)
                 continue
-            kind = msg.get("type")
-            if kind == "frames":
-                for frame in msg["frames"]:
+            if isinstance(msg, FramesBatch):
+                for frame in msg.frames:
                     self.hub.publish(frame)
-            elif kind == "snapshot":
+            elif isinstance(msg, Snapshot):
                 with self._lock:
                     self._snapshot = merge_snapshot(self._snapshot, msg, self._applied)
-                self._merge_events(msg["events"])
-            elif kind == "reply":
-                self._merge_events(msg.get("events", []))  # before the future completes
-                with self._lock:
-                    pending = self._pending.pop(int(msg["id"]), None)
-                if pending is None:
-                    continue
-                part, fut = pending
-                if not fut.done():
-                    if msg["ok"]:
-                        # read your writes: the cached figures show the applied change at once
-                        result = msg["result"]
-                        with self._lock:
-                            self._applied = max(self._applied, int(msg.get("applied", 0)))
-                            old = self._snapshot.get(part)
-                            if part == "status" and isinstance(old, dict):
-                                # keep what only snapshots carry (recording_id, control_pid, ...)
-                                result = {**old, **result}
-                            self._snapshot = {**self._snapshot, part: result}
-                        fut.set_result(msg["result"])
-                    elif msg.get("kind") == "refused":
-                        fut.set_exception(TransitionRefusedError(msg["error"]))
-                    elif msg.get("kind") == "invalid":
-                        fut.set_exception(ValueError(msg["error"]))
-                    else:
-                        fut.set_exception(RequestRefusedError(msg["error"]))
-            elif kind == "ready":
+                self._merge_events(msg.events)
+                self._first_snapshot.set()
+            elif isinstance(msg, Applied | Rejected):
+                self._answer(msg)
+            elif isinstance(msg, Ready):
                 self._ready.set()
         with self._lock:
-            for _, fut in self._pending.values():
-                if not fut.done():
-                    fut.set_exception(ControlProcessError("the control process is gone"))
+            for pending in self._pending.values():
+                if not pending.future.done():
+                    pending.future.set_exception(ControlProcessError("the control process is gone"))
             self._pending.clear()
 
-    def _merge_events(self, incoming: list[dict[str, Any]]) -> None:
-        """Take events from a snapshot or a reply: one list by ``seq``, the last 500."""
+    def _answer(self, msg: Applied | Rejected) -> None:
+        self._merge_events(msg.events)  # before the future completes
+        with self._lock:
+            pending = self._pending.pop(msg.id, None)
+        if pending is None or pending.future.done():
+            return
+        if isinstance(msg, Rejected):
+            pending.future.set_exception(ERRORS[msg.kind](msg.error))
+            return
+        result: Outcome | None = msg.status or msg.reference or msg.gains
+        if result is None:
+            pending.future.set_exception(ControlProcessError("an answer with no result"))
+            return
+        # read your writes: the cached figures show the applied change at once
+        with self._lock:
+            self._applied = max(self._applied, msg.applied)
+            cache = self._snapshot
+            if cache is not None:
+                if isinstance(result, Status):
+                    cache = msgspec.structs.replace(cache, status=result)
+                elif isinstance(result, ReferenceState):
+                    cache = msgspec.structs.replace(cache, reference=result)
+                else:
+                    cache = msgspec.structs.replace(cache, gains=result)
+                self._snapshot = cache
+        pending.future.set_result(result)
+
+    def _merge_events(self, incoming: tuple[Event, ...]) -> None:
+        """Take events from a snapshot or an answer: one tuple by ``seq``, the last 500."""
         if not incoming:
             return
         with self._lock:
             known = {e.seq: e for e in self._events}
-            for e in incoming:
-                seq = int(e["seq"])
-                known[seq] = Event(float(e["t"]), str(e["kind"]), dict(e["detail"]), seq)
-            self._events = [known[k] for k in sorted(known)][-500:]
+            known.update((e.seq, e) for e in incoming)
+            self._events = tuple(known[k] for k in sorted(known))[-500:]
 
-    # --- the ControlService surface ---------------------------------------------------------
+    # --- what the API reads -----------------------------------------------------------------
     @property
     def running(self) -> bool:
         return self._proc.poll() is None
 
-    def submit(self, request: Request) -> concurrent.futures.Future[Any]:
-        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+    def submit(self, request: Request) -> concurrent.futures.Future[Outcome]:
+        """Send ``request``; the future gives the part of the state it changed, or raises
+        the RequestError the control process answered with (or ControlProcessError)."""
+        fut: concurrent.futures.Future[Outcome] = concurrent.futures.Future()
         rid = next(self._ids)
-        encoded = encode_request(request)
-        part = {"reference": "reference", "gains": "gains"}.get(encoded["kind"], "status")
         with self._lock:
-            self._pending[rid] = (part, fut)
+            self._pending[rid] = _Pending(fut)
             events_after = self._events[-1].seq if self._events else -1
         try:
-            self._sock.send(
-                dumps(
-                    {
-                        "type": "request",
-                        "id": rid,
-                        "request": encoded,
-                        "events_after": events_after,
-                    }
-                )
-            )
+            self._sock.send(encode(RequestMessage(rid, request, events_after)))
         except OSError as exc:
             with self._lock:
                 self._pending.pop(rid, None)
             fut.set_exception(ControlProcessError(f"cannot reach the control process: {exc}"))
         return fut
 
-    def status(self) -> dict[str, Any]:
-        st: dict[str, Any] = self._snapshot.get("status", {})
-        return st
+    def _current(self) -> Snapshot:
+        snapshot = self._snapshot
+        if snapshot is None:
+            raise ControlProcessError("no snapshot from the control process yet")
+        return snapshot
 
-    def link_stats(self) -> dict[str, Any]:
-        ln: dict[str, Any] = self._snapshot.get("link", {})
-        return ln
+    def status(self) -> Status:
+        return self._current().status
 
-    def loop_stats(self) -> LoopStats:
-        return LoopStats.from_dict(self._snapshot.get("loop", {}), self.T)
+    def link_stats(self) -> LinkStats | None:
+        return self._current().link
 
-    def gains(self) -> dict[str, Any]:
-        g: dict[str, Any] = self._snapshot.get("gains", {})
-        return g
+    def loop_stats(self) -> LoopFigures:
+        snapshot = self._snapshot
+        return LoopFigures(period_s=self.T) if snapshot is None else snapshot.loop
 
-    def reference_state(self) -> dict[str, Any]:
-        r: dict[str, Any] = self._snapshot.get("reference", {})
-        return r
+    def gains(self) -> GainsState:
+        return self._current().gains
+
+    def reference_state(self) -> ReferenceState:
+        return self._current().reference
 
     @property
-    def events(self) -> list[Event]:
+    def events(self) -> tuple[Event, ...]:
         return self._events
 
     def recording_id(self) -> str | None:
-        rid = self.status().get("recording_id")
-        return None if rid is None else str(rid)
+        snapshot = self._snapshot
+        return None if snapshot is None else snapshot.status.recording_id
 
     def stop(self, timeout: float = 10.0) -> None:
         """Ask the control process to stop (it commands zero volts first) and wait for it."""
         if self._proc.poll() is None:
             try:
-                self._sock.send(dumps({"type": "shutdown"}))
+                self._sock.send(encode(Shutdown()))
             except OSError:
                 self._proc.terminate()
             try:
@@ -235,3 +254,6 @@ class ControlClient:
                 self._proc.kill()
                 self._proc.wait()
         self._sock.close()
+
+
+__all__ = ["ControlClient", "ControlProcessError", "Outcome", "merge_snapshot"]

@@ -36,11 +36,12 @@ class _ServiceCollector(Collector):
 
         state = GaugeMetricFamily("hd2ctl_state", "1 for the current state", labels=["state"])
         for s in _STATES:
-            state.add_metric([s], 1.0 if st.get("state") == s else 0.0)
+            state.add_metric([s], 1.0 if st.state == s else 0.0)
         yield state
         ls = GaugeMetricFamily("hd2ctl_link_state", "1 for the link state", labels=["state"])
+        link_state = "" if link is None else link.state.lower()
         for s in _LINK_STATES:
-            ls.add_metric([s], 1.0 if str(link.get("state", "")).lower() == s else 0.0)
+            ls.add_metric([s], 1.0 if link_state == s else 0.0)
         yield ls
 
         yield CounterMetricFamily("hd2ctl_ticks", "control ticks run", value=loop.ticks)
@@ -48,57 +49,64 @@ class _ServiceCollector(Collector):
             "hd2ctl_missed_deadlines", "control periods skipped", value=loop.missed_deadlines
         )
         yield CounterMetricFamily("hd2ctl_late_ticks", "ticks started late", value=loop.late_ticks)
-        buckets = [(("+Inf" if le == float("inf") else repr(le)), c) for le, c in loop.histogram]
+        buckets = [
+            ("+Inf" if b.le is None else repr(b.le), b.count) for b in loop.lateness_histogram
+        ]
+        lateness = loop.lateness_s
         yield HistogramMetricFamily(
             "hd2ctl_tick_lateness_seconds",
             "tick start minus its deadline",
             buckets=buckets,
-            sum_value=loop.lateness_sum,
+            sum_value=lateness.sum,
         )
         # quantiles since the start, read from the loop's log histograms (to within 6 %)
-        count = loop.histogram[-1][1] if loop.histogram else 0
+        count = loop.lateness_histogram[-1].count if loop.lateness_histogram else 0
         lat = SummaryMetricFamily(
             "hd2ctl_tick_lateness_window_seconds",
             "tick lateness: median, p99 and max (quantile 1) since the start",
             count_value=count,
-            sum_value=loop.lateness_sum,
+            sum_value=lateness.sum,
         )
         for quantile, value in (
-            ("0.5", loop.lateness_median),
-            ("0.99", loop.lateness_p99),
-            ("1", loop.lateness_max),
+            ("0.5", lateness.median),
+            ("0.99", lateness.p99),
+            ("1", lateness.max),
         ):
             lat.add_sample(lat.name, {"quantile": quantile}, value)
         yield lat
         stages = SummaryMetricFamily(
             "hd2ctl_stage_seconds", "per-stage duration since the start", labels=["stage"]
         )
-        for name, q in loop.stages.items():
-            stages.add_sample(stages.name, {"stage": name, "quantile": "0.5"}, q["median"])
-            stages.add_sample(stages.name, {"stage": name, "quantile": "0.99"}, q["p99"])
-            stages.add_metric(
-                [name], count_value=int(q.get("count", 0)), sum_value=q.get("sum", 0.0)
-            )
+        for name, q in loop.stages_s.items():
+            stages.add_sample(stages.name, {"stage": name, "quantile": "0.5"}, q.median)
+            stages.add_sample(stages.name, {"stage": name, "quantile": "0.99"}, q.p99)
+            stages.add_metric([name], count_value=int(q.count), sum_value=q.sum)
         yield stages
 
-        for key, help_ in (
-            ("samples", "telemetry samples taken in"),
-            ("predicted_samples", "samples replaced by the identifier's prediction"),
-            ("ticks_without_sample", "ticks with no new telemetry"),
-            ("trained", "EKF training steps"),
-            ("faults", "numeric faults"),
+        for key, help_, value in (
+            ("samples", "telemetry samples taken in", st.samples),
+            (
+                "predicted_samples",
+                "samples replaced by the identifier's prediction",
+                st.predicted_samples,
+            ),
+            ("ticks_without_sample", "ticks with no new telemetry", st.ticks_without_sample),
+            ("trained", "EKF training steps", st.trained),
+            ("faults", "numeric faults", st.faults),
         ):
-            yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(st.get(key, 0)))
+            yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(value))
+        if link is None:
+            return
 
         rtt = GaugeMetricFamily("hd2ctl_link_rtt_seconds", "round-trip time", labels=["stat"])
         for k in ("last", "min", "median", "p95", "p99", "max"):
-            v = link.get(f"rtt_{k}_s")
+            v = getattr(link, f"rtt_{k}_s")
             if v is not None:
                 rtt.add_metric([k], float(v))
         yield rtt
         loss = GaugeMetricFamily("hd2ctl_link_loss_ratio", "packet loss", labels=["direction"])
         for d in ("down", "up"):
-            v = link.get(f"{d}_loss")
+            v = getattr(link, f"{d}_loss")
             if v is not None:
                 loss.add_metric([d], float(v))
         yield loss
@@ -108,11 +116,11 @@ class _ServiceCollector(Collector):
             labels=["direction"],
         )
         for d in ("down", "up"):
-            v = link.get(f"{d}_loss_evidence")
+            v = getattr(link, f"{d}_loss_evidence")
             if v is not None:
                 evidence.add_metric([d], float(v))
         yield evidence
-        jitter = link.get("jitter_s")
+        jitter = link.jitter_s
         if jitter is not None:
             yield GaugeMetricFamily(
                 "hd2ctl_link_jitter_seconds", "RFC 3550 interarrival jitter", value=float(jitter)
@@ -120,7 +128,7 @@ class _ServiceCollector(Collector):
         drops = CounterMetricFamily(
             "hd2ctl_link_dropped_packets", "packets dropped", labels=["reason"]
         )
-        for reason, n in (link.get("drops") or {}).items():
+        for reason, n in link.drops.items():
             drops.add_metric([reason], float(n))
         yield drops
 

@@ -24,11 +24,13 @@ from pydantic import (
     TypeAdapter,
     ValidationError,
     ValidationInfo,
+    create_model,
     model_validator,
 )
 
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
-from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.control.registry import controller_names
+from hd2ctl.gain_models import FULL, PATCH, BlockModel
+from hd2ctl.messages import GainsState
 
 
 class FieldError(ValueError):
@@ -142,32 +144,6 @@ def reference_json_schema(
 
 
 # --- gains ---------------------------------------------------------------------------------
-Matrix2 = Annotated[
-    Annotated[float, Field(gt=0.0, le=1e9)]
-    | Annotated[
-        list[
-            Annotated[
-                list[Annotated[float, Field(ge=-1e9, le=1e9)]], Field(min_length=2, max_length=2)
-            ]
-        ],
-        Field(min_length=2, max_length=2),
-    ],
-    Field(
-        description="a positive number s (s times I) or a 2x2 symmetric positive definite matrix"
-    ),
-]
-KinGain = Annotated[float, Field(gt=0, le=1e3)]
-Current = Annotated[float, Field(gt=0, le=200.0, description="A")]
-K1 = Annotated[float, Field(gt=0, le=1e3, description="V/(rad/s)^(1/2)")]
-K2 = Annotated[float, Field(gt=0, le=1e5, description="V/s")]
-P0 = Annotated[float, Field(gt=0, le=1e4, description="initial covariance diagonal, <= p_max")]
-Q = Annotated[float, Field(ge=0, le=1e3)]
-R = Annotated[float, Field(gt=0, le=1e8)]
-Eta = Annotated[float, Field(gt=0, le=10.0)]
-PMax = Annotated[float, Field(gt=0, le=1e8, description="bound on diag P (guard), >= p0")]
-WMax = Annotated[float, Field(gt=0, le=1e9, description="|w| beyond it: reset")]
-
-
 def _integral(value: Any) -> Any:
     """46.0 is the integer 46, as JSON Schema's "integer" has it (strict mode refuses it)."""
     if isinstance(value, float) and value.is_integer():
@@ -180,123 +156,49 @@ Ticks = Annotated[
 ]
 
 
-class KinematicIn(_Model):
-    """Every key (the configuration's [gains.kinematic] table; a merged PUT)."""
+class _GainsInBase(_Model):
+    """PUT /api/gains: any subset; what is left out (or null) keeps its value. One optional
+    block per gains block of the registry (control/registry.py), generated below."""
 
-    k_x: KinGain
-    k_y: KinGain
-    k_theta: KinGain
-
-    def to_gains(self) -> KinematicGains:
-        return KinematicGains(**self.model_dump())
-
-
-class InverseOptimalIn(_Model):
-    P_v: Matrix2
-    R_v: Matrix2
-    P_i: Matrix2
-    R_i: Matrix2
-    i_max: Current = 30.0
-
-    def to_gains(self) -> InverseOptimalGains:
-        """The gains; GainError (a ValueError naming the matrix) when one is not SPD."""
-        return InverseOptimalGains(**self.model_dump())
-
-
-class SuperTwistingIn(_Model):
-    k1: K1
-    k2: K2
-
-    def to_gains(self) -> SuperTwistingGains:
-        return SuperTwistingGains(**self.model_dump())
-
-
-_EKF = EkfParams()  # the defaults, in one place
-
-
-class EkfIn(_Model):
-    """The configuration's [gains.ekf] table: a key left out takes EkfParams' default."""
-
-    p0: P0 = _EKF.p0
-    q: Q = _EKF.q
-    r: R = _EKF.r
-    eta: Eta = _EKF.eta
-    p_max: PMax = _EKF.p_max
-    w_max: WMax = _EKF.w_max
-
-    @model_validator(mode="after")
-    def _p0_within_p_max(self) -> EkfIn:
-        if self.p0 > self.p_max:
-            raise FieldError(("p0",), f"must be <= p_max = {self.p_max:g}, got {self.p0:g}")
-        return self
-
-    def to_params(self) -> EkfParams:
-        return EkfParams(**self.model_dump())
-
-
-# PUT /api/gains: every key of every block may be left out (or null) and keeps its value
-class KinematicPatch(_Model):
-    k_x: KinGain | None = None
-    k_y: KinGain | None = None
-    k_theta: KinGain | None = None
-
-
-class InverseOptimalPatch(_Model):
-    P_v: Matrix2 | None = None
-    R_v: Matrix2 | None = None
-    P_i: Matrix2 | None = None
-    R_i: Matrix2 | None = None
-    i_max: Current | None = None
-
-
-class SuperTwistingPatch(_Model):
-    k1: K1 | None = None
-    k2: K2 | None = None
-
-
-class EkfPatch(_Model):
-    p0: P0 | None = None
-    q: Q | None = None
-    r: R | None = None
-    eta: Eta | None = None
-    p_max: PMax | None = None
-    w_max: WMax | None = None
-
-
-_FULL: dict[str, type[_Model]] = {
-    "kinematic": KinematicIn,
-    "inverse_optimal": InverseOptimalIn,
-    "super_twisting": SuperTwistingIn,
-    "ekf": EkfIn,
-}
-
-
-class GainsIn(_Model):
-    """PUT /api/gains: any subset; what is left out (or null) keeps its value."""
-
-    controller: Literal["inverse_optimal", "super_twisting"] | None = None
-    kinematic: KinematicPatch | None = None
-    inverse_optimal: InverseOptimalPatch | None = None
-    super_twisting: SuperTwistingPatch | None = None
-    ekf: EkfPatch | None = None
+    controller: str | None = None
     delay: Ticks | None = None
 
-    def merged(self, current: Mapping[str, Any]) -> dict[str, Any]:
-        """Each block given, merged onto ``current`` (GET /api/gains) and validated whole:
-        {block: KinematicIn | InverseOptimalIn | SuperTwistingIn | EkfIn}. Raises FieldError
-        naming the field (body.<block>.<key>) when the merged block is out of bounds."""
-        out: dict[str, Any] = {}
-        for block, full in _FULL.items():
-            patch = getattr(self, block)
+    def merged(self, current: GainsState) -> dict[str, BlockModel]:
+        """Each block given, merged onto ``current`` (GET /api/gains) and validated whole
+        (the block's FULL model). Raises FieldError naming the field (body.<block>.<key>)
+        when the merged block is out of bounds."""
+        out: dict[str, BlockModel] = {}
+        for block, full in FULL.items():
+            patch = getattr(self, block, None)
             if patch is None:
                 continue
-            values = {**current.get(block, {}), **patch.model_dump(exclude_none=True)}
+            values = {**current.block(block), **patch.model_dump(exclude_none=True)}
+            values = {k: _rows(v) for k, v in values.items()}
             try:
                 out[block] = full(**values)
             except ValidationError as exc:
                 loc, msg = error_loc_msg(exc.errors()[0])
                 raise FieldError(("body", block, *loc), msg) from None
         return out
+
+
+def _rows(value: object) -> object:
+    """A matrix read back from GET /api/gains (rows as tuples) as the lists JSON has."""
+    if isinstance(value, tuple):
+        return [list(row) if isinstance(row, tuple) else row for row in value]
+    return value
+
+
+_CONTROLLER: Any = Literal.__getitem__(controller_names())
+
+GainsIn: type[_GainsInBase] = create_model(  # type: ignore[call-overload]
+    "GainsIn",
+    __base__=_GainsInBase,
+    __doc__=_GainsInBase.__doc__,
+    controller=(_CONTROLLER | None, None),
+    **{name: (patch | None, None) for name, patch in PATCH.items()},
+    delay=(Ticks | None, None),
+)
 
 
 def error_loc_msg(error: Mapping[str, Any]) -> tuple[tuple[str | int, ...], str]:

@@ -1,54 +1,26 @@
 """Controller gains as validated, frozen data (docs/method.md §5.4).
 
-Validation raises :class:`GainError` (a ValueError) naming the field and the bound; the API
-turns it into HTTP 422.
+Each field is declared once with its bounds (hd2ctl/bounds.py): the same declaration
+validates it (raising :class:`GainError`, a ValueError naming the field and the bound, which
+the API turns into HTTP 422) and gives the API's, the configuration's and the dashboard's
+schemas.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import numpy as np
-import numpy.typing as npt
-
+from hd2ctl.bounds import GainError, matrix, scalar, spd_matrix, validate
 from hd2ctl.types import FloatArray
 
-
-class GainError(ValueError):
-    """A gain is out of its bounds; ``field`` names it."""
-
-    def __init__(self, field_name: str, message: str) -> None:
-        super().__init__(f"{field_name}: {message}")
-        self.field = field_name
-
-
-def _positive(name: str, value: float, upper: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise GainError(name, f"must be a number, got {value!r}")
-    if not (math.isfinite(value) and 0 < value <= upper):
-        raise GainError(name, f"must be in (0, {upper:g}], got {value!r}")
-    return float(value)
-
-
-def spd_matrix(name: str, value: npt.ArrayLike, upper: float = 1e9) -> FloatArray:
-    """A 2x2 symmetric positive definite matrix (a scalar s means s I); raises GainError."""
-    arr = np.array(value, dtype=np.float64)  # a private copy: never the caller's array
-    if arr.ndim == 0:
-        arr = float(arr) * np.eye(2)
-    if arr.shape != (2, 2):
-        raise GainError(name, f"must be a number or a 2x2 matrix, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise GainError(name, "must be finite")
-    if not np.allclose(arr, arr.T, rtol=1e-12, atol=0.0):
-        raise GainError(name, "must be symmetric")
-    eig = np.linalg.eigvalsh(arr)
-    if eig[0] <= 0:
-        raise GainError(name, f"must be positive definite (smallest eigenvalue {eig[0]:.3g})")
-    if eig[-1] > upper:
-        raise GainError(name, f"largest eigenvalue must be <= {upper:g}, got {eig[-1]:.3g}")
-    arr.flags.writeable = False
-    return arr
+__all__ = [
+    "GainError",
+    "InverseOptimalGains",
+    "KinematicGains",
+    "SuperTwistingGains",
+    "SuperTwistingKinematicGains",
+    "spd_matrix",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,13 +31,12 @@ class KinematicGains:
     ("Tuning"), so the service and ``hd2ctl reproduce`` start from the same place.
     """
 
-    k_x: float = 5.0
-    k_y: float = 40.0
-    k_theta: float = 8.0
+    k_x: float = scalar(5.0, 1e3, unit="1/s")
+    k_y: float = scalar(40.0, 1e3, unit="1/m^2")
+    k_theta: float = scalar(8.0, 1e3, unit="1/m")
 
     def __post_init__(self) -> None:
-        for name in ("k_x", "k_y", "k_theta"):
-            object.__setattr__(self, name, _positive(f"kinematic.{name}", getattr(self, name), 1e3))
+        validate(self, "kinematic")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,18 +48,16 @@ class InverseOptimalGains:
     SPD matrix. i_max bounds the desired currents, A.
     """
 
-    P_v: FloatArray = field(default_factory=lambda: 1e7 * np.eye(2))
-    R_v: FloatArray = field(default_factory=lambda: np.eye(2))
-    P_i: FloatArray = field(default_factory=lambda: 1e6 * np.eye(2))
-    R_i: FloatArray = field(default_factory=lambda: np.eye(2))
-    i_max: float = 30.0
+    P_v: FloatArray = matrix(1e7, doc="CLF weight of the velocity block")
+    R_v: FloatArray = matrix(1.0, doc="control weight of the velocity block")
+    P_i: FloatArray = matrix(1e6, doc="CLF weight of the current block")
+    R_i: FloatArray = matrix(1.0, doc="control weight of the current block")
+    i_max: float = scalar(
+        30.0, 200.0, unit="A", doc="bound on the desired currents", defaulted=True
+    )
 
     def __post_init__(self) -> None:
-        for name in ("P_v", "R_v", "P_i", "R_i"):
-            object.__setattr__(
-                self, name, spd_matrix(f"inverse_optimal.{name}", getattr(self, name))
-            )
-        object.__setattr__(self, "i_max", _positive("inverse_optimal.i_max", self.i_max, 200.0))
+        validate(self, "inverse_optimal")
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,12 +67,11 @@ class SuperTwistingGains:
     k1 in V/(rad/s)^(1/2), k2 in V/s.
     """
 
-    k1: float = 2.0
-    k2: float = 50.0
+    k1: float = scalar(2.0, 1e3, unit="V/(rad/s)^(1/2)")
+    k2: float = scalar(50.0, 1e5, unit="V/s")
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k1", _positive("super_twisting.k1", self.k1, 1e3))
-        object.__setattr__(self, "k2", _positive("super_twisting.k2", self.k2, 1e5))
+        validate(self, "super_twisting")
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,22 +80,11 @@ class SuperTwistingKinematicGains:
     k2_v in m/s^2 per m; across, k1_w in (rad/s)/rad^(1/2), k2_w in rad/s^2 per rad, and the
     lateral weight k_lat in rad/m."""
 
-    k1_v: float = 0.5
-    k2_v: float = 5.0
-    k1_w: float = 2.0
-    k2_w: float = 20.0
-    k_lat: float = 20.0
+    k1_v: float = scalar(0.5, 1e2, unit="(m/s)/m^(1/2)")
+    k2_v: float = scalar(5.0, 1e4, unit="m/s^2 per m")
+    k1_w: float = scalar(2.0, 1e2, unit="(rad/s)/rad^(1/2)")
+    k2_w: float = scalar(20.0, 1e4, unit="rad/s^2 per rad")
+    k_lat: float = scalar(20.0, 1e3, unit="rad/m")
 
     def __post_init__(self) -> None:
-        for name, upper in (
-            ("k1_v", 1e2),
-            ("k2_v", 1e4),
-            ("k1_w", 1e2),
-            ("k2_w", 1e4),
-            ("k_lat", 1e3),
-        ):
-            object.__setattr__(
-                self,
-                name,
-                _positive(f"super_twisting_kinematic.{name}", getattr(self, name), upper),
-            )
+        validate(self, "super_twisting_kinematic")

@@ -12,42 +12,16 @@ Padded entries have H = 0, Q = 0 and P0 = 0, so they never move.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import numpy.typing as npt
 
 from hd2ctl._jit import kernel
+from hd2ctl.identification.params import EkfParams
 from hd2ctl.types import FloatArray
 
+__all__ = ["DecoupledEkf", "EkfParams", "ekf_update"]
+
 BoolArray = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True, slots=True)
-class EkfParams:
-    """Training parameters of one neuron (or of all, when one is given).
-
-    p0: initial covariance diagonal P_i(0); q: process noise diagonal Q_i; r: measurement
-    noise R_i; eta: learning rate eta_i. p_max bounds the diagonal of P (guard, eq. 12b);
-    w_max bounds |w| (a neuron beyond it is diverging and is reset).
-    """
-
-    p0: float = 100.0
-    q: float = 1.0
-    r: float = 1.0
-    eta: float = 1.0
-    p_max: float = 1e4
-    w_max: float = 1e6
-
-    def __post_init__(self) -> None:
-        for name in ("p0", "r", "eta", "p_max", "w_max"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"EKF {name} must be positive and finite, got {value}")
-        if not (np.isfinite(self.q) and self.q >= 0):
-            raise ValueError(f"EKF q must be non-negative and finite, got {self.q}")
-        if self.p0 > self.p_max:
-            raise ValueError(f"EKF p0 ({self.p0}) must not exceed p_max ({self.p_max})")
 
 
 @kernel

@@ -28,7 +28,8 @@ import numpy as np
 import numpy.typing as npt
 
 from hd2ctl._jit import kernel
-from hd2ctl.identification.ekf import DecoupledEkf, EkfParams
+from hd2ctl.identification.ekf import DecoupledEkf
+from hd2ctl.identification.params import EkfParams
 from hd2ctl.types import (
     I1,
     I2,

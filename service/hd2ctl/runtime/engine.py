@@ -38,7 +38,7 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.identification.params import EkfParams
 from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
 from hd2ctl.runtime.delay import DelayEstimator
 from hd2ctl.runtime.timing import (

@@ -19,7 +19,7 @@ from hd2ctl.control.gains import (
 from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
-from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.identification.params import EkfParams
 from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
 from hd2ctl.runtime.engine import (
     DEFAULT_SCHEME,

@@ -22,6 +22,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
+
+from hd2ctl.messages import LoopFigures
 from hd2ctl.runtime.histogram import LogHistogram
 
 STAGES = ("read", "identify", "control", "write", "publish")
@@ -73,6 +76,10 @@ class LoopStats:
             stages={k: dict(v) for k, v in d.get("stages_s", {}).items()},
             tick_duration_p99=float(d.get("tick_duration_p99_s", 0.0)),
         )
+
+    def message(self) -> LoopFigures:
+        """As the message set's LoopFigures (what GET /api/loop returns)."""
+        return msgspec.convert(self.as_dict(), LoopFigures)
 
     def as_dict(self) -> dict[str, Any]:
         return {

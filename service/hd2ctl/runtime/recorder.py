@@ -38,7 +38,6 @@ import fcntl
 import io
 import json
 import logging
-import math
 import operator
 import os
 import platform
@@ -64,6 +63,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from hd2ctl import __version__
+from hd2ctl.messages import encode
 
 __all__ = [
     "CONFIG_TOPIC",
@@ -135,6 +135,14 @@ _CONFIG_SCHEMA: Final[Mapping[str, Any]] = {
     },
     "required": ["run", "config"],
 }
+
+
+def config_message_schema(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The /config channel's schema with ``config`` as the schema of its configuration."""
+    schema: dict[str, Any] = json.loads(json.dumps(_CONFIG_SCHEMA))
+    schema["properties"]["config"] = dict(config)
+    return schema
+
 
 _COMPRESSION: Final = {
     "zstd": CompressionType.ZSTD,
@@ -242,40 +250,13 @@ class _McapWriter(Protocol):
 # --- JSON ------------------------------------------------------------------------------------
 
 
-def _json_default(obj: object) -> Any:
-    """numpy scalars and arrays (anything with ``tolist()``) become Python numbers and lists."""
-    tolist = getattr(obj, "tolist", None)
-    if callable(tolist):
-        return tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
-_ENCODER: Final = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
-
-
-def _finite(obj: Any) -> Any:
-    """A copy of ``obj`` with NaN and infinities replaced by None (JSON has no NaN)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, str | int | type(None)):
-        return obj
-    return _finite(_json_default(obj))
-
-
 def _encode(obj: Any) -> bytes:
-    """Compact JSON; non-finite floats become null. TypeError/ValueError when not JSON-able."""
+    """Compact JSON through the message codec (messages/wire.py: non-finite floats become
+    null, numpy values Python ones). TypeError/ValueError when not JSON-able."""
     try:
-        text = _ENCODER.encode(obj)
-    except ValueError:  # a NaN or an infinity somewhere (or a circular reference)
-        try:
-            text = _ENCODER.encode(_finite(obj))
-        except RecursionError as exc:
-            raise ValueError("circular reference") from exc
-    return text.encode()
+        return encode(obj)
+    except RecursionError as exc:
+        raise ValueError("circular reference") from exc
 
 
 def tick_schema_for(example: Mapping[str, Any]) -> dict[str, Any]:
@@ -305,7 +286,10 @@ def _schema_of(value: Any) -> dict[str, Any]:
         }
     if isinstance(value, list | tuple):
         return {"type": "array", "items": _schema_of(value[0]) if value else {}}
-    return _schema_of(_json_default(value))
+    tolist = getattr(value, "tolist", None)  # numpy values
+    if callable(tolist):
+        return _schema_of(tolist())
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 # --- writing ---------------------------------------------------------------------------------
@@ -375,9 +359,10 @@ class Recorder:
     ----------
     directory
         Where recordings go (created on the first run).
-    tick_schema
-        JSON schema of the /tick frames (a dict with ``"type": "object"``); default
-        ``{"type": "object"}``. :func:`tick_schema_for` derives one from an example frame.
+    tick_schema, event_schema, config_schema
+        JSON schemas of the /tick frames (a dict with ``"type": "object"``), the /event
+        records and the /config message; by default loose ones (any object; an event with a
+        string ``kind``). The service gives the message set's (runtime/recording.py).
     queue_size
         Most items waiting for the writer; beyond that, items are dropped and counted. The
         default, 4096, holds 12 s of ticks at 3 ms.
@@ -402,6 +387,8 @@ class Recorder:
         directory: str | os.PathLike[str],
         *,
         tick_schema: Mapping[str, Any] | None = None,
+        event_schema: Mapping[str, Any] | None = None,
+        config_schema: Mapping[str, Any] | None = None,
         queue_size: int = 4096,
         flush_interval_s: float = 0.2,
         fsync_interval_s: float = 0.5,
@@ -412,6 +399,8 @@ class Recorder:
         if schema.get("type") != "object":
             raise ValueError('tick_schema must describe an object: {"type": "object", ...}')
         self._tick_schema = json.dumps(schema, separators=(",", ":")).encode()
+        self._event_schema = json.dumps(event_schema or _EVENT_SCHEMA).encode()
+        self._config_schema = json.dumps(config_schema or _CONFIG_SCHEMA).encode()
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         if not 0.0 < flush_interval_s <= 1.0:
@@ -519,8 +508,8 @@ class Recorder:
                 writer.start(profile="", library=f"hd2ctl/{__version__}; {LIBRARY_IDENTIFIER}")
                 schemas = (
                     ("hd2ctl.Tick", self._tick_schema),
-                    ("hd2ctl.Event", json.dumps(_EVENT_SCHEMA).encode()),
-                    ("hd2ctl.Config", json.dumps(_CONFIG_SCHEMA).encode()),
+                    ("hd2ctl.Event", self._event_schema),
+                    ("hd2ctl.Config", self._config_schema),
                 )
                 tick_id, event_id, config_id = (
                     writer.register_channel(

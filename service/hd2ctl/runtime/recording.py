@@ -19,8 +19,9 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from hd2ctl.runtime.recorder import Recorder
-from hd2ctl.runtime.service import Event
+from hd2ctl.messages import Event, Frame, event_record, json_schema
+from hd2ctl.messages.events import event_record_schema
+from hd2ctl.runtime.recorder import Recorder, config_message_schema
 from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger(__name__)
@@ -34,10 +35,24 @@ class RecordingFeed:
     a frame or event at service time ``t`` is logged at ``t0_unix_ns + t * 1e9``, so tools
     show the run's real date and time (docs/recordings.md)."""
 
-    def __init__(self, directory: Path, config: Mapping[str, Any], *, t0_unix_ns: int) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        config: Mapping[str, Any],
+        *,
+        t0_unix_ns: int,
+        config_schema: Mapping[str, Any] | None = None,
+    ) -> None:
         self.directory = directory
         self._t0_ns = t0_unix_ns
-        self.recorder = Recorder(directory)
+        # every channel's schema generated from the message set (the configuration's from
+        # its own model): Foxglove, and any reader, sees every field's name
+        self.recorder = Recorder(
+            directory,
+            tick_schema=json_schema(Frame, title="hd2ctl tick"),
+            event_schema=event_record_schema(),
+            config_schema=None if config_schema is None else config_message_schema(config_schema),
+        )
         self._config = dict(config)
         self._queue: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._main, name="hd2ctl-recording", daemon=True)
@@ -45,14 +60,14 @@ class RecordingFeed:
         self.dropped_before_start = 0
 
     # --- the producer's side (TickSink): never blocks ----------------------------------------
-    def tick(self, frame: dict[str, Any], encoded: bytes | None = None) -> None:
-        """Queue one frame; ``encoded``, when given, is the frame as compact JSON, which the
-        recorder then writes as it is (the control process's frame sink encodes every frame
-        once, for the API process and for this)."""
+    def tick(self, frame: Frame, encoded: bytes) -> None:
+        """Queue one frame with its encoding, which the recorder writes as it is (the
+        control process's frame sink encodes every frame once, for the API process and for
+        this)."""
         self._queue.put(("tick", (frame, encoded)))
 
     def event(self, event: Event) -> None:
-        self._queue.put(("event", {"t": event.t, "kind": event.kind, **event.detail}))
+        self._queue.put(("event", event_record(event)))
 
     # --- the feed's thread ------------------------------------------------------------------
     def _items(self) -> Iterator[tuple[str, Any] | None]:
@@ -72,8 +87,8 @@ class RecordingFeed:
             try:
                 if kind == "tick":
                     frame, encoded = data
-                    t = float(frame["t"])
-                    running = frame["state"] == "RUNNING"
+                    t = frame.t
+                    running = frame.state == "RUNNING"
                     if running and not recording:
                         info = rec.start_run(self._config, t_ns=self._t_ns(t))
                         recording, left_running_at = True, None
@@ -81,7 +96,7 @@ class RecordingFeed:
                     elif recording and not running:
                         left_running_at = t if left_running_at is None else left_running_at
                         if t - left_running_at > TAIL_S:
-                            rec.write_tick(self._t_ns(t), encoded or frame)
+                            rec.write_tick(self._t_ns(t), encoded)
                             done = rec.stop_run()
                             recording = False
                             if done is not None:
@@ -90,7 +105,7 @@ class RecordingFeed:
                     elif running:
                         left_running_at = None
                     if recording:
-                        rec.write_tick(self._t_ns(t), encoded or frame)
+                        rec.write_tick(self._t_ns(t), encoded)
                 elif kind == "event" and recording:
                     rec.write_event(self._t_ns(float(data["t"])), data)
             except Exception:  # a recording failure must never stop the service

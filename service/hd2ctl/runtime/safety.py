@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
+from hd2ctl.messages import RequestRefusedError
+
 
 class State(StrEnum):
     IDLE = "IDLE"
@@ -25,8 +27,8 @@ class State(StrEnum):
     FAULT = "FAULT"
 
 
-class TransitionRefusedError(RuntimeError):
-    """A transition that the current state does not allow; the message says why."""
+class TransitionRefusedError(RequestRefusedError):
+    """A transition that the current state does not allow; the message says why (HTTP 409)."""
 
 
 @dataclass(frozen=True, slots=True)

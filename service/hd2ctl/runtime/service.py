@@ -26,89 +26,66 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 
+from hd2ctl.bounds import block_values, from_block
 from hd2ctl.config import ServiceConfig
-from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
 from hd2ctl.control.inverse_optimal import InverseOptimalController
 from hd2ctl.control.kinematic import wrap_angle
+from hd2ctl.control.registry import gain_blocks
 from hd2ctl.control.super_twisting import SuperTwistingController
-from hd2ctl.identification.ekf import EkfParams
+from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.link.monitor import LinkCapture, LinkState, MonitorConfig
 from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.link.udp import LinkConfig, RobotLink
+from hd2ctl.messages import (
+    Estop,
+    Event,
+    Frame,
+    FrameLink,
+    FrameLoop,
+    GainsState,
+    LinkStats,
+    ReferenceState,
+    Request,
+    RequestFailedError,
+    RequestInvalidError,
+    RequestRefusedError,
+    Reset,
+    RunAction,
+    SetGains,
+    SetReference,
+    StateChange,
+    Status,
+)
+from hd2ctl.messages import Geometry as GeometryMessage
+from hd2ctl.messages import ReferenceLimits as ReferenceLimitsMessage
 from hd2ctl.runtime.engine import ControlEngine, TickOutput
 from hd2ctl.runtime.factory import ControllerSettings, build_engine, warm_up
 from hd2ctl.runtime.loop import FixedPeriodLoop, LoopStats
 from hd2ctl.runtime.phase import PhaseLock
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
-from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
-from hd2ctl.runtime.telemetry import TelemetryHub, rounded
+from hd2ctl.runtime.safety import State, StateMachine, Transition, TransitionRefusedError
 from hd2ctl.types import Command, Geometry, Measurement, Reference
 
 log = logging.getLogger(__name__)
 
 
-# --- requests the API submits ---------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class SetReference:
-    setting: ReferenceSetting
-
-
-@dataclass(frozen=True, slots=True)
-class SetGains:
-    """Any of the parts; None keeps the current value."""
-
-    controller: str | None = None
-    kinematic: KinematicGains | None = None
-    inverse_optimal: InverseOptimalGains | None = None
-    super_twisting: SuperTwistingGains | None = None
-    ekf: EkfParams | None = None
-    delay: int | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class RunAction:
-    action: str  # start | stop | reset_identifier
-
-
-@dataclass(frozen=True, slots=True)
-class Estop:
-    reason: str = "e-stop requested"
-
-
-@dataclass(frozen=True, slots=True)
-class Reset:
-    """Leave STOPPED_BY_ESTOP or FAULT for IDLE."""
-
-
-Request = SetReference | SetGains | RunAction | Estop | Reset
-
-
 class TickSink(Protocol):
     """Something fed every tick's frame and every event, in the loop thread; must not block."""
 
-    def tick(self, frame: dict[str, Any]) -> None: ...
+    def tick(self, frame: Frame) -> None: ...
 
     def event(self, event: Event) -> None: ...
 
 
-class RequestRefusedError(RuntimeError):
-    """The loop could not apply a request in the current state (HTTP 409)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """One event: service time ``t`` (s), ``kind``, its fields; ``seq`` numbers the events
-    of a service from 0 (the API process merges the events of replies and snapshots by it)."""
-
-    t: float
-    kind: str
-    detail: dict[str, Any] = field(default_factory=dict)
-    seq: int = -1
+#: What applying a request gives back: the part of the state it changed.
+Outcome = Status | ReferenceState | GainsState
 
 
 @dataclass(slots=True)
@@ -121,28 +98,16 @@ class _Counters:
     identifier_resets: int = 0
 
 
-def gains_dict(settings: ControllerSettings, engine: ControlEngine) -> dict[str, Any]:
-    """The gains in force, JSON-ready (what GET /api/gains returns)."""
-    io, st, kin, ekf = (
-        settings.inverse_optimal,
-        settings.super_twisting,
-        settings.kinematic,
-        settings.ekf,
-    )
-    return {
-        "controller": engine.active,
-        "kinematic": dataclasses.asdict(kin),
-        "inverse_optimal": {
-            "P_v": io.P_v.tolist(),
-            "R_v": io.R_v.tolist(),
-            "P_i": io.P_i.tolist(),
-            "R_i": io.R_i.tolist(),
-            "i_max": io.i_max,
-        },
-        "super_twisting": dataclasses.asdict(st),
-        "ekf": dataclasses.asdict(ekf),
-        "delay": engine.identifier.delay,
+def gains_state(settings: ControllerSettings, engine: ControlEngine) -> GainsState:
+    """The gains in force (what GET /api/gains returns)."""
+    blocks = {
+        "kinematic": block_values(settings.kinematic),
+        "inverse_optimal": block_values(settings.inverse_optimal),
+        "super_twisting": block_values(settings.super_twisting),
+        "super_twisting_kinematic": block_values(settings.super_twisting_kinematic),
+        "ekf": block_values(settings.ekf),
     }
+    return GainsState(engine.active, engine.identifier.delay, blocks)
 
 
 class ControlService:
@@ -152,22 +117,16 @@ class ControlService:
         self,
         config: ServiceConfig,
         robot: tuple[str, int],
-        *,
-        hub: TelemetryHub | None = None,
     ) -> None:
         self.config = config
         self.robot_address = robot
-        self.hub = hub if hub is not None else TelemetryHub()
         self._sinks: list[TickSink] = []
         self.T = config.service.period
         self.geometry = Geometry(config.robot.r, config.robot.R)
         ctl = config.control
         g = config.gains
         self.settings = ControllerSettings(
-            kinematic=g.kinematic.to_gains(),
-            inverse_optimal=g.inverse_optimal.to_gains(),
-            super_twisting=g.super_twisting.to_gains(),
-            ekf=g.ekf.to_params(),
+            **{name: g.block(name).to_gains() for name in gain_blocks()},
             u_limit=ctl.u_limit,
             identifier_delay=g.delay,
             scheme=ctl.scheme,
@@ -198,7 +157,7 @@ class ControlService:
         self.counters = _Counters()
         self._resets_seen = 0  # identifier neuron resets counted so far
         self._reset_times: deque[float] = deque(maxlen=10_000)
-        self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[Any]]] = (
+        self._requests: queue.SimpleQueue[tuple[Request, concurrent.futures.Future[Outcome]]] = (
             queue.SimpleQueue()
         )
         self._estop_flag = threading.Event()
@@ -210,17 +169,18 @@ class ControlService:
         self.t0_unix_ns = time.time_ns() - round((time.monotonic() - self._t0) * 1e9)
         self._error: BaseException | None = None
         # snapshots, replaced (never mutated) by the loop thread
-        self._status: dict[str, Any] = {}
         self._link_capture: LinkCapture | None = None
-        self._link_stats: tuple[LinkCapture | None, dict[str, Any]] = (None, {})
-        self._gains: dict[str, Any] = gains_dict(self.settings, self.engine)
-        self._reference_snapshot: dict[str, Any] = self._reference_dict()
+        self._link_stats: tuple[LinkCapture | None, LinkStats | None] = (None, None)
+        self._gains = gains_state(self.settings, self.engine)
+        self._reference_snapshot = self._reference_message()
         # requests applied so far (the loop thread counts; replies and snapshots carry it, so
         # the API process can tell a snapshot built before a change it has seen applied)
         self.applied = 0
         self.local_address: tuple[str, int] | None = None
-        self.events: list[Event] = []  # the last 500, oldest first
+        # the last 500 events, oldest first: a tuple the loop thread replaces, never mutates
+        self.events: tuple[Event, ...] = ()
         self._event_seq = 0
+        self._status = self._publish_status()
 
     # --- life cycle (any thread) ------------------------------------------------------------
     def attach(self, sink: TickSink) -> None:
@@ -247,34 +207,37 @@ class ControlService:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def submit(self, request: Request) -> concurrent.futures.Future[Any]:
-        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+    def submit(self, request: Request) -> concurrent.futures.Future[Outcome]:
+        """Queue ``request`` for the loop. The future gives the part of the state it changed,
+        or raises a RequestError: RequestRefusedError (the state does not allow it: 409),
+        RequestInvalidError (a value out of bounds: 422) or RequestFailedError (a bug: 500)."""
+        fut: concurrent.futures.Future[Outcome] = concurrent.futures.Future()
         if isinstance(request, Estop):
             self._estop_flag.set()
         self._requests.put((request, fut))
         return fut
 
     # --- snapshots (any thread) -------------------------------------------------------------
-    def status(self) -> dict[str, Any]:
+    def status(self) -> Status:
         return self._status
 
     def loop_stats(self) -> LoopStats:
         return self.loop.stats()
 
-    def link_stats(self) -> dict[str, Any]:
-        """The newest link capture as a dict, its percentiles computed here, in the caller's
-        thread (the worker's snapshot thread), not in the control thread."""
+    def link_stats(self) -> LinkStats | None:
+        """The newest link capture, its percentiles computed here, in the caller's thread
+        (the worker's snapshot thread), not in the control thread; None before the first."""
         capture = self._link_capture
         done_for, stats = self._link_stats
         if capture is not None and capture is not done_for:
-            stats = capture.snapshot().as_dict()
+            stats = LinkStats(**capture.snapshot().as_dict())
             self._link_stats = (capture, stats)
         return stats
 
-    def gains(self) -> dict[str, Any]:
+    def gains(self) -> GainsState:
         return self._gains
 
-    def reference_state(self) -> dict[str, Any]:
+    def reference_state(self) -> ReferenceState:
         return self._reference_snapshot
 
     def now(self) -> float:
@@ -395,7 +358,6 @@ class ControlService:
 
         self._count(out, samples)
         frame = self._frame(t, out, reference, command)
-        self.hub.publish(frame)
         for sink in self._sinks:
             sink.tick(frame)
         self.loop.stage("publish")
@@ -481,7 +443,7 @@ class ControlService:
         tr = self.machine.fault(t, reason)
         if tr is not None:
             log.warning("FAULT: %s", reason)
-            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": reason})
+            self._state_event(tr)
 
     def _apply_estop(self, reason: str, t: float) -> None:
         self.link.estop()
@@ -489,7 +451,7 @@ class ControlService:
         tr = self.machine.estop(t, reason)
         if tr is not None:
             log.warning("E-STOP: %s", reason)
-            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": reason})
+            self._state_event(tr)
 
     # --- requests ---------------------------------------------------------------------------
     def _drain_requests(self, t: float) -> None:
@@ -500,19 +462,23 @@ class ControlService:
                 return
             try:
                 result = self._apply(request, t)
-            except (TransitionRefusedError, RequestRefusedError, ValueError) as exc:
+            except RequestRefusedError as exc:  # TransitionRefusedError among them
                 if not fut.done():
                     fut.set_exception(exc)
+            except ValueError as exc:  # GainError among them
+                if not fut.done():
+                    fut.set_exception(RequestInvalidError(str(exc)))
             except Exception as exc:  # never let a request kill the loop
                 log.exception("applying %r failed", request)
                 if not fut.done():
-                    fut.set_exception(exc)
+                    failed = RequestFailedError(f"{type(exc).__name__}: {exc}")
+                    fut.set_exception(failed)
             else:
                 self.applied += 1  # before the reply goes out (set_result runs its callbacks)
                 if not fut.done():
                     fut.set_result(result)
 
-    def _apply(self, request: Request, t: float) -> Any:
+    def _apply(self, request: Request, t: float) -> Outcome:
         if isinstance(request, Estop):
             self._apply_estop(request.reason, t)
             return self._publish_status()
@@ -520,20 +486,24 @@ class ControlService:
             tr = self.machine.reset(t)  # refused while RUNNING
             self.link.clear_estop()
             if tr is not None:
-                self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": tr.reason})
+                self._state_event(tr)
             return self._publish_status()
         if isinstance(request, RunAction):
             return self._run_action(request.action, t)
         if isinstance(request, SetReference):
-            self.reference.apply(request.setting)
-            self._reference_snapshot = self._reference_dict()
-            self._event(t, "reference", self._reference_snapshot)
+            self.reference.apply(
+                ReferenceSetting(
+                    request.mode, request.v, request.omega, request.profile, request.points
+                )
+            )
+            self._reference_snapshot = self._reference_message()
+            self._event(Event(t=t, kind="reference", reference=self._reference_snapshot))
             return self._reference_snapshot
         if isinstance(request, SetGains):
             return self._set_gains(request, t)
         raise ValueError(f"unknown request {request!r}")
 
-    def _run_action(self, action: str, t: float) -> dict[str, Any]:
+    def _run_action(self, action: str, t: float) -> Status:
         if action == "start":
             refusal = self._start_refusal()
             if refusal is not None:
@@ -542,15 +512,15 @@ class ControlService:
             self.reference.restart_at(self.engine.model.model().x)
             for c in self.engine.controllers.values():
                 c.reset(None)
-            self._event(t, "state", {"from": tr.old, "to": tr.new, "reason": tr.reason})
+            self._state_event(tr)
         elif action == "stop":
             tr2 = self.machine.stop(t)
             if tr2 is not None:
-                self._event(t, "state", {"from": tr2.old, "to": tr2.new, "reason": tr2.reason})
+                self._state_event(tr2)
         elif action == "reset_identifier":
             self.engine.reset_identifier()
             self.counters.identifier_resets += 1
-            self._event(t, "identifier_reset", {})
+            self._event(Event(t=t, kind="identifier_reset"))
         else:
             raise ValueError(f"unknown action {action!r}")
         return self._publish_status()
@@ -566,80 +536,85 @@ class ControlService:
                 return f"start refused: {heavy_loss}"
         return refusal
 
-    def _set_gains(self, g: SetGains, t: float) -> dict[str, Any]:
-        s = self.settings
+    def _set_gains(self, g: SetGains, t: float) -> GainsState:
         if g.controller is not None and g.controller not in self.engine.controllers:
             raise ValueError(f"unknown controller {g.controller!r}")
-        self.settings = s = dataclasses.replace(
-            s,
-            kinematic=g.kinematic or s.kinematic,
-            inverse_optimal=g.inverse_optimal or s.inverse_optimal,
-            super_twisting=g.super_twisting or s.super_twisting,
-            ekf=g.ekf or s.ekf,
-        )
+        blocks = gain_blocks()
+        unknown = sorted(set(g.blocks) - set(blocks))
+        if unknown:
+            raise ValueError(f"unknown gains blocks {', '.join(unknown)}")
+        # every block validated (GainError: 422) before anything changes
+        given = {name: from_block(blocks[name], values) for name, values in g.blocks.items()}
+        self.settings = s = dataclasses.replace(self.settings, **given)
         for c in self.engine.controllers.values():
             if isinstance(c, InverseOptimalController):
                 c.tracker.gains, c.gains = s.kinematic, s.inverse_optimal
+            elif isinstance(c, SuperTwistingKinematicController):
+                c.gains, c.inner.gains = s.super_twisting_kinematic, s.super_twisting
             elif isinstance(c, SuperTwistingController):
                 c.tracker.gains, c.gains = s.kinematic, s.super_twisting
-        if g.ekf is not None:
-            self.engine.set_ekf_params(g.ekf)
+        if "ekf" in given:
+            self.engine.set_ekf_params(s.ekf)
         if g.delay is not None:
             self.engine.identifier.delay = g.delay
         if g.controller is not None:
             self.engine.select(g.controller)
-        self._gains = gains_dict(self.settings, self.engine)
-        self._event(t, "gains", self._gains)
+        self._gains = gains_state(self.settings, self.engine)
+        self._event(Event(t=t, kind="gains", gains=self._gains))
         return self._gains
 
     # --- snapshots and frames ---------------------------------------------------------------
-    def _event(self, t: float, kind: str, detail: dict[str, Any]) -> None:
-        ev = Event(t, kind, detail, self._event_seq)
+    def _state_event(self, tr: Transition) -> None:
+        change = StateChange(str(tr.old), str(tr.new), tr.reason)
+        self._event(Event(t=tr.t, kind="state", state=change))
+
+    def _event(self, event: Event) -> None:
+        ev = msgspec.structs.replace(event, seq=self._event_seq)
         self._event_seq += 1
-        self.events.append(ev)
-        del self.events[:-500]
+        self.events = (*self.events[-499:], ev)
         for sink in self._sinks:
             sink.event(ev)
 
-    def _reference_dict(self) -> dict[str, Any]:
+    def _reference_message(self) -> ReferenceState:
         s = self.reference.setting
-        return {
-            "mode": s.mode,
-            "v": s.v,
-            "omega": s.omega,
-            "profile": s.profile,
-            "points": [list(p) for p in s.points],
-            "limits": dataclasses.asdict(self.reference.limits),
-        }
+        lim = self.reference.limits
+        return ReferenceState(
+            mode=s.mode,
+            v=s.v,
+            omega=s.omega,
+            profile=s.profile,
+            points=s.points,
+            limits=ReferenceLimitsMessage(lim.v_max, lim.omega_max, lim.a_max, lim.alpha_max),
+        )
 
-    def _publish_status(self) -> dict[str, Any]:
-        st = {
-            "state": str(self.machine.state),
-            "reason": self.machine.reason,
-            "controller": self.engine.active,
-            "scheme": self.engine.scheme.value,
-            "link_state": str(self.link.monitor.state),
-            "link_address": _fmt(self.local_address),
-            "robot_address": _fmt(self.robot_address),
-            "period_s": self.T,
-            "uptime_s": self.now(),
-            "clock_origin_s": self._t0,  # service time 0 on the monotonic clock
-            "ticks": self.loop.ticks,
-            "samples": self.counters.samples,
-            "predicted_samples": self.counters.predicted_samples,
-            "ticks_without_sample": self.counters.ticks_without_sample,
-            "trained": self.counters.trained,
-            "faults": self.counters.faults,
-            "identifier_resets": list(self.engine.identifier.counters.resets),
-            "robot_status": [f.name for f in _flags(self.link.status)],
-            "phase_lead_s": None if self.phase is None else self.phase.lead,
-            "geometry": {"r": self.geometry.r, "R": self.geometry.R},
-            "start_refusal": self._start_refusal(),
-        }
+    def _publish_status(self) -> Status:
+        st = Status(
+            state=str(self.machine.state),
+            reason=self.machine.reason,
+            controller=self.engine.active,
+            scheme=self.engine.scheme.value,
+            link_state=str(self.link.monitor.state),
+            link_address=_fmt(self.local_address),
+            robot_address=_fmt(self.robot_address),
+            period_s=self.T,
+            uptime_s=self.now(),
+            clock_origin_s=self._t0,  # service time 0 on the monotonic clock
+            ticks=self.loop.ticks,
+            samples=self.counters.samples,
+            predicted_samples=self.counters.predicted_samples,
+            ticks_without_sample=self.counters.ticks_without_sample,
+            trained=self.counters.trained,
+            faults=self.counters.faults,
+            identifier_resets=tuple(self.engine.identifier.counters.resets),
+            robot_status=tuple(f.name for f in _flags(self.link.status)),
+            phase_lead_s=None if self.phase is None else self.phase.lead,
+            geometry=GeometryMessage(self.geometry.r, self.geometry.R),
+            start_refusal=self._start_refusal(),
+        )
         self._status = st
         return st
 
-    def _frame(self, t: float, out: TickOutput, ref: Reference, command: Command) -> dict[str, Any]:
+    def _frame(self, t: float, out: TickOutput, ref: Reference, command: Command) -> Frame:
         x = out.x_used
         # the tracking error the controller acts on: the reference and the state estimate of
         # the same instant (t_used: the sample's, or the command's action instant) in the
@@ -650,40 +625,46 @@ class ControlService:
         t_used = out.t_used - now
         ctrl = self.engine.controllers[self.engine.active]
         capture = self._link_capture  # the newest 10 Hz capture's scalars
-        link: Mapping[str, Any] = {} if capture is None else capture.scalars
-        return {
-            "k": self.loop.ticks,
-            "t": round(t, 6),
-            "state": str(self.machine.state),
-            "controller": out.controller,
-            "x": None if out.sample is None else rounded(out.sample),
-            "x_used": rounded(x),
-            "xhat": rounded(out.xhat_sample),
-            "e_ident": rounded(out.ident_error),
-            "ref": rounded((ref.x_r, ref.y_r, ref.theta_r, ref.v_r, ref.omega_r)),
-            "e_track": rounded(e_track),
-            "ref_used": rounded((r.x_r, r.y_r, r.theta_r, r.v_r, r.omega_r)),
-            "t_used": None if t_used != t_used else round(t_used, 6),
-            "chi2_ref": rounded(getattr(ctrl, "chi2_ref", (np.nan, np.nan))),
-            "u": rounded(command.u),
-            "saturated": command.saturated,
-            "lost": out.sample is None,
-            "horizon": out.horizon,
-            "delay_ticks": out.delay_ticks,
-            "action_lag_s": None if out.action_lag_s is None else round(out.action_lag_s, 6),
-            "link": {
-                "state": str(self.link.monitor.state),
-                "rtt_s": link.get("rtt_last_s"),
-                "loss_down": link.get("down_loss_window"),
-                "loss_up": link.get("up_loss_window"),
-                "jitter_s": link.get("jitter_s"),
-                "age_s": link.get("age_last_s"),
-            },
-            "loop": {
-                "lateness_s": round(self.loop.last_lateness, 7),
-                "missed": self.loop.missed,
-            },
-        }
+        link = _NO_LINK if capture is None else capture.scalars
+        return Frame(
+            k=self.loop.ticks,
+            t=round(t, 6),
+            state=str(self.machine.state),
+            controller=out.controller,
+            x=None if out.sample is None else wire_vector(out.sample),
+            x_used=wire_vector(x),
+            xhat=wire_vector(out.xhat_sample),
+            e_ident=wire_vector(out.ident_error),
+            ref=wire_vector((ref.x_r, ref.y_r, ref.theta_r, ref.v_r, ref.omega_r)),
+            e_track=wire_vector(e_track),
+            ref_used=wire_vector((r.x_r, r.y_r, r.theta_r, r.v_r, r.omega_r)),
+            t_used=round(t_used, 6),  # NaN when the scheme does not place it: null
+            chi2_ref=wire_vector(getattr(ctrl, "chi2_ref", (np.nan, np.nan))),
+            u=wire_vector(command.u),
+            saturated=command.saturated,
+            lost=out.sample is None,
+            horizon=out.horizon,
+            delay_ticks=out.delay_ticks,
+            action_lag_s=None if out.action_lag_s is None else round(out.action_lag_s, 6),
+            link=FrameLink(
+                state=str(self.link.monitor.state),
+                rtt_s=link.get("rtt_last_s"),
+                loss_down=link.get("down_loss_window"),
+                loss_up=link.get("up_loss_window"),
+                jitter_s=link.get("jitter_s"),
+                age_s=link.get("age_last_s"),
+            ),
+            loop=FrameLoop(round(self.loop.last_lateness, 7), self.loop.missed),
+        )
+
+
+_NO_LINK: Mapping[str, Any] = MappingProxyType({})
+
+
+def wire_vector(values: Any) -> tuple[float, ...]:
+    """A vector for a frame: floats rounded to 9 decimals (a non-finite one stays so, and is
+    null on the wire: the NaN rule, messages/wire.py)."""
+    return tuple([round(v, 9) for v in np.asarray(values, dtype=np.float64).tolist()])
 
 
 def _monitor_config(config: ServiceConfig) -> MonitorConfig:

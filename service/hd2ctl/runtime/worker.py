@@ -26,13 +26,30 @@ import threading
 import time
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
 
-from hd2ctl.config import ServiceConfig, parse_address
-from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request, dumps
+import msgspec
+
+from hd2ctl.config import ServiceConfig, config_json_schema, parse_address
+from hd2ctl.messages import (
+    Applied,
+    Event,
+    Frame,
+    GainsState,
+    Ready,
+    ReferenceState,
+    Rejected,
+    RequestError,
+    RequestMessage,
+    Shutdown,
+    Snapshot,
+    Status,
+    ToControl,
+    encode,
+)
+from hd2ctl.messages.wire import DecodeError, union_decoder
+from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
 from hd2ctl.runtime.recording import RecordingFeed
-from hd2ctl.runtime.safety import TransitionRefusedError
-from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
+from hd2ctl.runtime.service import ControlService, Outcome
 from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger("hd2ctl.worker")
@@ -61,20 +78,18 @@ class _FrameSink:
     def __init__(self, sender: DatagramSender, recording: RecordingFeed | None = None) -> None:
         self._sender = sender
         self._recording = recording
-        self._queue: queue.SimpleQueue[tuple[dict[str, Any] | None, Event | None]] = (
-            queue.SimpleQueue()
-        )
+        self._queue: queue.SimpleQueue[Frame | Event] = queue.SimpleQueue()
         self._stop = threading.Event()
         self.dropped = 0
         self._thread = threading.Thread(target=self._main, name="hd2ctl-frames", daemon=True)
         self._thread.start()
 
-    def tick(self, frame: dict[str, Any]) -> None:
-        self._queue.put((frame, None))
+    def tick(self, frame: Frame) -> None:
+        self._queue.put(frame)
 
     def event(self, event: Event) -> None:
         if self._recording is not None:  # the API process gets events in the snapshots
-            self._queue.put((None, event))
+            self._queue.put(event)
 
     def close(self) -> None:
         """Send what is queued, then stop the thread."""
@@ -91,14 +106,15 @@ class _FrameSink:
     def _flush(self) -> None:
         batch: list[bytes] = []
         recording = self._recording
-        for frame, event in drain(self._queue):  # polled (telemetry.drain), not woken per tick
-            if frame is None:
-                if recording is not None and event is not None:
-                    recording.event(event)
+        for item in drain(self._queue):  # polled (telemetry.drain), not woken per tick
+            if isinstance(item, Event):
+                if recording is not None:
+                    recording.event(item)
                 continue
-            # one dumps per frame, not one for the batch: the C encoder holds the GIL for the
-            # whole call, so this lets the loop thread in between frames (about 20 us each)
-            data = dumps(frame)
+            # one encode per frame, not one for the batch: the C encoder holds the GIL for the
+            # whole call, so this lets the loop thread in between frames
+            data = encode(item)
+            frame = item
             if recording is not None:
                 recording.tick(frame, data)
             batch.append(data)
@@ -114,48 +130,47 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
-def encode_events(events: list[Event]) -> list[dict[str, Any]]:
-    return [{"t": e.t, "kind": e.kind, "seq": e.seq, "detail": e.detail} for e in events]
+def _stamped(status: Status, frames: _FrameSink, feed: RecordingFeed | None) -> Status:
+    """The status with what only the control process knows: the recording in progress,
+    the frames the API process had no room for, this process's pid."""
+    return msgspec.structs.replace(
+        status,
+        recording_id=None if feed is None else feed.current_id,
+        ipc_dropped=frames.dropped,
+        control_pid=os.getpid(),
+    )
 
 
 def _reply(
     service: ControlService,
     sender: DatagramSender,
+    frames: _FrameSink,
+    feed: RecordingFeed | None,
     request_id: int,
     events_after: int,
-    fut: Future[Any],
+    fut: Future[Outcome],
 ) -> None:
     """Send the loop's answer to one request (called in the loop thread: never blocks),
     with the events the API process has not seen (``seq > events_after``, at most 100): the
     request's own among them, so GET /api/events shows an applied change once its reply is
     in."""
-    events = encode_events([e for e in service.events[-100:] if e.seq > events_after])
+    events = tuple(e for e in service.events[-100:] if e.seq > events_after)
     exc = fut.exception()
     if exc is None:
+        result = fut.result()
         sender.send(
-            {
-                "type": "reply",
-                "id": request_id,
-                "ok": True,
-                "result": fut.result(),
-                "applied": service.applied,
-                "events": events,
-            }
+            Applied(
+                id=request_id,
+                applied=service.applied,
+                status=_stamped(result, frames, feed) if isinstance(result, Status) else None,
+                reference=result if isinstance(result, ReferenceState) else None,
+                gains=result if isinstance(result, GainsState) else None,
+                events=events,
+            )
         )
         return
-    kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
-    if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
-        kind = "error"
-    sender.send(
-        {
-            "type": "reply",
-            "id": request_id,
-            "ok": False,
-            "error": str(exc),
-            "kind": kind,
-            "events": events,
-        }
-    )
+    kind = exc.kind if isinstance(exc, RequestError) else "failed"
+    sender.send(Rejected(id=request_id, kind=kind, error=str(exc), events=events))
 
 
 def _snapshots(
@@ -167,22 +182,17 @@ def _snapshots(
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
         applied = service.applied  # first: every part read below is at least this new
-        new = encode_events(service.events[-100:])
-        status = dict(service.status())
-        status["recording_id"] = None if feed is None else feed.current_id
-        status["ipc_dropped"] = frames.dropped  # frames the API process had no room for
-        status["control_pid"] = os.getpid()
+        events = service.events[-100:]
         sender.send(
-            {
-                "type": "snapshot",
-                "applied": applied,
-                "status": status,
-                "link": service.link_stats(),
-                "loop": service.loop_stats().as_dict(),
-                "gains": service.gains(),
-                "reference": service.reference_state(),
-                "events": new,
-            }
+            Snapshot(
+                applied=applied,
+                status=_stamped(service.status(), frames, feed),
+                link=service.link_stats(),
+                loop=service.loop_stats().message(),
+                gains=service.gains(),
+                reference=service.reference_state(),
+                events=events,
+            )
         )
 
 
@@ -211,7 +221,10 @@ def run_worker(
     feed = None
     if config.service.record:
         feed = RecordingFeed(
-            Path(config.service.record_dir), config.public(), t0_unix_ns=service.t0_unix_ns
+            Path(config.service.record_dir),
+            config.public(),
+            t0_unix_ns=service.t0_unix_ns,
+            config_schema=config_json_schema(),
         )
     frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
     service.attach(frames)
@@ -223,7 +236,7 @@ def run_worker(
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)  # Ctrl-C reaches the whole group: stop cleanly
     service.start()
-    sender.send({"type": "ready", "link_address": service.status().get("link_address")})
+    sender.send(Ready(service.status().link_address))
     reporter = threading.Thread(
         target=_snapshots,
         args=(service, sender, frames, feed, stopping),
@@ -232,6 +245,7 @@ def run_worker(
     )
     reporter.start()
     sock.settimeout(0.2)
+    read = union_decoder(ToControl)
     try:
         while not stopping.is_set():
             try:
@@ -252,30 +266,16 @@ def run_worker(
             if not data:
                 break  # the API process closed its end
             try:
-                msg = json.loads(data)
-            except ValueError:
+                msg = read(data)
+            except DecodeError as exc:
+                _reject_undecodable(sender, data, exc)
                 continue
-            if msg.get("type") == "shutdown":
+            if isinstance(msg, Shutdown):
                 break
-            if msg.get("type") != "request":
+            if not isinstance(msg, RequestMessage):
                 continue
-            request_id = int(msg.get("id", -1))
-            try:
-                request = decode_request(msg["request"])
-            except (ValueError, TypeError, KeyError) as exc:
-                sender.send(
-                    {
-                        "type": "reply",
-                        "id": request_id,
-                        "ok": False,
-                        "error": str(exc),
-                        "kind": "invalid",
-                    }
-                )
-                continue
-            events_after = int(msg.get("events_after", -1))
-            service.submit(request).add_done_callback(
-                functools.partial(_reply, service, sender, request_id, events_after)
+            service.submit(msg.request).add_done_callback(
+                functools.partial(_reply, service, sender, frames, feed, msg.id, msg.events_after)
             )
     finally:
         stopping.set()
@@ -285,6 +285,20 @@ def run_worker(
             feed.close()
         log.info("control process stopped")
     return 0
+
+
+def _reject_undecodable(sender: DatagramSender, data: bytes, exc: DecodeError) -> None:
+    """A datagram that is not a message of the set: answered as an invalid request when
+    its id can be read, else dropped (logged)."""
+    try:
+        loose = msgspec.json.decode(data)
+    except DecodeError:
+        loose = None
+    request_id = loose.get("id") if isinstance(loose, dict) else None
+    if isinstance(request_id, int) and not isinstance(request_id, bool):
+        sender.send(Rejected(id=request_id, kind="invalid", error=str(exc)))
+    else:
+        log.warning("dropped a datagram that is not a message: %s", exc)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,6 +34,8 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
+from hd2ctl.messages import Frame
+
 log = logging.getLogger(__name__)
 
 REAL_RGB = (31, 119, 180)  # the dashboard's colours: real blue, identified orange,
@@ -44,7 +46,7 @@ REF_RGB = (44, 160, 44)
 class FrameSource(Protocol):
     """What the viewer needs from the telemetry hub."""
 
-    def latest(self) -> dict[str, Any] | None: ...
+    def latest(self) -> Frame | None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -254,11 +256,10 @@ class Viewer:
 
     def _update(self) -> None:
         frame = self._hub.latest()
-        if frame is None or frame.get("k") == self.last_k:
+        if frame is None or frame.k == self.last_k:
             return
-        real = pose_of(frame.get("x")) or pose_of(frame.get("x_used"))
-        ref = frame.get("ref")
-        poses = {"real": real, "ident": pose_of(frame.get("xhat")), "ref": pose_of(ref)}
+        real = pose_of(frame.x) or pose_of(frame.x_used)
+        poses = {"real": real, "ident": pose_of(frame.xhat), "ref": pose_of(frame.ref)}
         now = time.monotonic()
         with self._lock, self.server.atomic():
             for key, pose in poses.items():
@@ -275,7 +276,7 @@ class Viewer:
                         trail.changed = False
                         self._trail_nodes[key].points = trail.segments(self._trail_z[key])
             self.poses = poses
-            self.last_k = frame.get("k")
+            self.last_k = frame.k
             self.updates += 1
 
     # --- handle ---------------------------------------------------------------------------
