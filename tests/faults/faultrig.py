@@ -33,7 +33,8 @@ import websockets
 
 import bounds
 import retries
-from hd2ctl.runtime.recorder import list_recordings, read_events, read_ticks
+from hd2ctl.recordings.listing import list_recordings
+from hd2ctl.recordings.reader import read_events, read_ticks
 from support import ROOT, free_port, serve_argv
 
 # every case appends its record here (tests/faults/make_report.py --run points it at a fresh

@@ -37,7 +37,7 @@ from faultrig import (
     wait_until,
 )
 
-from hd2ctl.runtime.recorder import read_config, read_ticks
+from hd2ctl.recordings.reader import read_config, read_ticks
 
 pytestmark = pytest.mark.integration
 

@@ -39,7 +39,8 @@ from faultrig import (
 )
 
 import retries
-from hd2ctl.runtime.recorder import list_recordings, read_ticks
+from hd2ctl.recordings.listing import list_recordings
+from hd2ctl.recordings.reader import read_ticks
 
 pytestmark = pytest.mark.integration
 

@@ -23,7 +23,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from hd2ctl.runtime.recorder import read_config, read_events, read_ticks
+from hd2ctl.recordings.reader import read_config, read_events, read_ticks
 from markdown_docs import ROOT, section
 from support import (
     Service,

@@ -22,7 +22,9 @@ from typing import Any
 
 import pytest
 
-from hd2ctl.runtime.recorder import iter_csv, list_recordings, read_config, read_ticks
+from hd2ctl.recordings.csv_export import iter_csv
+from hd2ctl.recordings.listing import list_recordings
+from hd2ctl.recordings.reader import read_config, read_ticks
 
 pytestmark = pytest.mark.integration
 
@@ -54,11 +56,11 @@ CHILD = (
     """
 import sys, time
 from typing import Any
-from hd2ctl.runtime.recorder import Recorder, tick_schema_for
+from hd2ctl.recordings.writer import Recorder
 """
     + inspect.getsource(frame)
     + """
-rec = Recorder(sys.argv[1], tick_schema=tick_schema_for(frame(0)))
+rec = Recorder(sys.argv[1])
 T0 = time.time_ns()
 info = rec.start_run({"period_s": 0.003, "mode": sys.argv[2]}, t_ns=T0)
 print("path", info.path, flush=True)

@@ -50,7 +50,7 @@ MUTATIONS = (
     Mutation(
         "recorder_writer_10_ms",
         "the recorder's writer sleeping 10 ms per message",
-        "service/hd2ctl/runtime/recorder.py",
+        "service/hd2ctl/recordings/writer.py",
         "        channel, t, seq, payload = item\n",
         "        channel, t, seq, payload = item\n        time.sleep(0.01)\n",
         (

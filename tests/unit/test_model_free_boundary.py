@@ -7,7 +7,6 @@ identifier and the reference robot in a fresh interpreter leaves hd2ctl.robot un
 
 from __future__ import annotations
 
-import ast
 import inspect
 import subprocess
 import sys
@@ -19,65 +18,10 @@ import hd2ctl
 from hd2ctl.identification.ekf import DecoupledEkf, EkfParams
 from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
 from hd2ctl.types import Geometry
+from import_graph import imported_modules, is_forbidden, violations
 
 PACKAGE_ROOT = Path(hd2ctl.__file__).parent
 LAPTOP_SIDE = ("identification", "control", "runtime", "api")
-FORBIDDEN = "hd2ctl.robot"
-
-
-SRC_ROOT = PACKAGE_ROOT.parent
-
-
-def _module_name(path: Path, src_root: Path = SRC_ROOT) -> str:
-    rel = path.relative_to(src_root).with_suffix("")
-    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
-    return ".".join(parts)
-
-
-def _imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
-    """Every module name that ``source`` (the text of ``module``) imports, resolved."""
-    found: set[str] = set()
-    package = module if is_package else module.rpartition(".")[0]
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import):
-            found.update(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base_parts = package.split(".")
-                base_parts = base_parts[: len(base_parts) - (node.level - 1)]
-                base = ".".join(base_parts)
-                target = f"{base}.{node.module}" if node.module else base
-            else:
-                target = node.module or ""
-            found.add(target)
-            found.update(f"{target}.{alias.name}" for alias in node.names)  # from pkg import mod
-        elif (
-            isinstance(node, ast.Call)
-            and node.args
-            and isinstance(node.args[0], ast.Constant)
-            and isinstance(node.args[0].value, str)
-            and (
-                (isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
-                or (
-                    isinstance(node.func, ast.Name)
-                    and node.func.id in ("__import__", "import_module")
-                )
-            )
-        ):
-            found.add(node.args[0].value)
-    return found
-
-
-def _is_forbidden(name: str) -> bool:
-    return name == FORBIDDEN or name.startswith(FORBIDDEN + ".")
-
-
-def _hd2ctl_file(name: str, src_root: Path = SRC_ROOT) -> Path | None:
-    rel = Path(*name.split("."))
-    for candidate in (src_root / rel.with_suffix(".py"), src_root / rel / "__init__.py"):
-        if candidate.is_file():
-            return candidate
-    return None
 
 
 def _laptop_modules() -> list[Path]:
@@ -86,34 +30,6 @@ def _laptop_modules() -> list[Path]:
         if (PACKAGE_ROOT / sub).is_dir():
             files.extend(sorted((PACKAGE_ROOT / sub).rglob("*.py")))
     return files
-
-
-def _violations(start: Path, src_root: Path = SRC_ROOT) -> list[str]:
-    """Import chains from ``start`` that reach hd2ctl.robot, following hd2ctl modules."""
-    bad: list[str] = []
-    seen: set[Path] = set()
-    stack: list[tuple[Path, tuple[str, ...]]] = [(start, (_module_name(start, src_root),))]
-    while stack:
-        path, chain = stack.pop()
-        if path in seen:
-            continue
-        seen.add(path)
-        names = _imported_modules(
-            path.read_text(encoding="utf-8"),
-            _module_name(path, src_root),
-            path.name == "__init__.py",
-        )
-        for name in sorted(names):
-            if _is_forbidden(name):
-                bad.append(" -> ".join((*chain, name)))
-            elif name == "hd2ctl" or name.startswith("hd2ctl."):
-                # importing a.b.c runs a/__init__, a/b/__init__ and a/b/c: follow them all
-                parts = name.split(".")
-                for depth in range(1, len(parts) + 1):
-                    target = _hd2ctl_file(".".join(parts[:depth]), src_root)
-                    if target is not None:
-                        stack.append((target, (*chain, ".".join(parts[:depth]))))
-    return bad
 
 
 def test_the_import_checker_sees_every_form_of_import() -> None:
@@ -133,8 +49,8 @@ def test_the_import_checker_sees_every_form_of_import() -> None:
         "import hd2ctl.robotics_helpers": False,  # a name that only starts like it
     }
     for source, expected in cases.items():
-        names = _imported_modules(source, mod)
-        assert any(_is_forbidden(n) for n in names) is expected, source
+        names = imported_modules(source, mod)
+        assert any(is_forbidden(n, ("hd2ctl.robot",)) for n in names) is expected, source
 
 
 def test_the_checker_follows_imports_through_other_hd2ctl_modules(tmp_path: Path) -> None:
@@ -147,16 +63,16 @@ def test_the_checker_follows_imports_through_other_hd2ctl_modules(tmp_path: Path
     (pkg / "util" / "helpers.py").write_text("from hd2ctl.robot.plant import X\n")
     (pkg / "control" / "ctrl.py").write_text("from ..util import helpers\n")
     (pkg / "control" / "clean.py").write_text("import math\nfrom hd2ctl import util\n")
-    chains = sorted(_violations(pkg / "control" / "ctrl.py", tmp_path))
+    chains = sorted(violations(pkg / "control" / "ctrl.py", tmp_path))
     assert chains == [
         "hd2ctl.control.ctrl -> hd2ctl.util.helpers -> hd2ctl.robot.plant",
         "hd2ctl.control.ctrl -> hd2ctl.util.helpers -> hd2ctl.robot.plant.X",
     ]
-    assert _violations(pkg / "control" / "clean.py", tmp_path) == []
+    assert violations(pkg / "control" / "clean.py", tmp_path) == []
     # a package's __init__ runs on import of any of its modules: it is followed too
     (pkg / "util" / "__init__.py").write_text("from ..robot import plant\n")
     (pkg / "control" / "other.py").write_text("from hd2ctl.util.missing import Y\n")
-    assert _violations(pkg / "control" / "other.py", tmp_path) == [
+    assert violations(pkg / "control" / "other.py", tmp_path) == [
         "hd2ctl.control.other -> hd2ctl.util -> hd2ctl.robot",
         "hd2ctl.control.other -> hd2ctl.util -> hd2ctl.robot.plant",
     ]
@@ -167,7 +83,7 @@ def test_laptop_side_modules_never_import_the_plant() -> None:
     assert any(p.name == "rhonn.py" for p in modules) and any(
         p.name == "reference.py" for p in modules
     )
-    bad = [chain for path in modules for chain in _violations(path)]
+    bad = [chain for path in modules for chain in violations(path)]
     assert bad == [], "the laptop side must not import hd2ctl.robot:\n" + "\n".join(bad)
 
 

@@ -22,7 +22,6 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import jsonschema
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -32,23 +31,17 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Chunk, Footer, Message, MessageIndex, SummaryOffset
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from hd2ctl.runtime.recorder import (
+from hd2ctl.recordings.csv_export import iter_csv
+from hd2ctl.recordings.format import (
     CONFIG_TOPIC,
     EVENT_TOPIC,
     TICK_TOPIC,
     InvalidRecordingIdError,
-    Recorder,
-    RecorderError,
-    RecorderStats,
     RecordingInfo,
-    iter_csv,
-    list_recordings,
-    open_recording,
-    read_config,
-    read_events,
-    read_ticks,
-    tick_schema_for,
 )
+from hd2ctl.recordings.listing import list_recordings, open_recording
+from hd2ctl.recordings.reader import read_config, read_events, read_ticks
+from hd2ctl.recordings.writer import Recorder, RecorderError, RecorderStats
 
 T0 = 1_797_000_000_000_000_000  # an epoch time in ns, as the service passes
 PERIOD_NS = 3_000_000
@@ -102,7 +95,7 @@ def small_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_recording_10000_ticks_opens_with_make_reader(tmp_path: Path) -> None:
-    schema = tick_schema_for(frame(0))
+    schema = {"title": "a tick", "type": "object", "properties": {"i": {"type": "number"}}}
     info, events = record(
         tmp_path, 10_000, events_every=1000, tick_schema=schema, queue_size=20_000
     )
@@ -565,18 +558,6 @@ def test_an_unserialisable_frame_is_dropped_and_the_run_goes_on(tmp_path: Path) 
     assert [m.data for m in ticks.messages] == [{"i": 0}, {"i": 3}]
     assert [m.sequence for m in ticks.messages] == [0, 3]
     assert rec.stats().dropped == 2
-
-
-def test_tick_schema_for_describes_the_frame() -> None:
-    schema = tick_schema_for(frame(1))
-    assert schema["type"] == "object"
-    props = schema["properties"]
-    assert props["i"] == {"type": "number"} and props["armed"] == {"type": "boolean"}
-    assert props["x"]["properties"]["x0"] == {"type": "number"}
-    assert props["x_ref"] == {"type": "array", "items": {"type": "number"}}
-    assert props["link"]["properties"]["state"] == {"type": "string"}
-    for i in (0, 1, 1000):
-        jsonschema.validate(frame(i), schema)
 
 
 # --- life cycle and validation ---------------------------------------------------------------

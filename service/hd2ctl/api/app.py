@@ -64,6 +64,7 @@ from hd2ctl.messages import (
     LinkReport,
     LinkStats,
     LoopFigures,
+    RecordingEntry,
     ReferenceState,
     RequestFailedError,
     RequestInvalidError,
@@ -146,7 +147,7 @@ class ControlHandle(Protocol):
 class Recordings(Protocol):
     """What the API needs from the recorder (api/recordings.py provides it)."""
 
-    def list(self) -> list[dict[str, Any]]: ...
+    def list(self) -> list[RecordingEntry]: ...
 
     def path(self, recording_id: str) -> Path: ...
 
@@ -156,7 +157,7 @@ class Recordings(Protocol):
 class _NoRecordings:
     """Recording switched off: nothing to list, nothing to download."""
 
-    def list(self) -> list[dict[str, Any]]:
+    def list(self) -> list[RecordingEntry]:
         return []
 
     def path(self, recording_id: str) -> Path:
@@ -180,6 +181,7 @@ _RESPONSES: dict[str, object] = {
     "GainsState": GainsState,
     "LinkReport": LinkReport,
     "LoopFigures": LoopFigures,
+    "RecordingEntry": RecordingEntry,
 }
 
 
@@ -459,9 +461,25 @@ def create_app(
         return Response(body, media_type=content_type)
 
     # --- recordings ----------------------------------------------------------------------------
-    @app.get("/api/recordings", tags=["recordings"])
-    async def get_recordings() -> list[dict[str, Any]]:
-        return recs.list()
+    @app.get(
+        "/api/recordings",
+        tags=["recordings"],
+        response_class=_Message,
+        responses={
+            200: {
+                "content": {
+                    "application/json": {
+                        "schema": {
+                            "type": "array",
+                            "items": {"$ref": "#/components/schemas/RecordingEntry"},
+                        }
+                    }
+                }
+            }
+        },
+    )
+    async def get_recordings() -> _Message:
+        return _Message(recs.list())
 
     @app.get(
         "/api/recordings/{recording_id}",
@@ -490,7 +508,7 @@ def create_app(
                 )
             path = recs.path(recording_id)
             size = path.stat().st_size
-            growing = any(r["id"] == recording_id and not r["complete"] for r in recs.list())
+            growing = any(r.id == recording_id and not r.complete for r in recs.list())
         except (KeyError, ValueError, FileNotFoundError):
             raise HTTPException(404, f"no recording {recording_id!r}") from None
         if growing:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
-from hd2ctl.runtime.recorder import iter_csv, list_recordings, open_recording
+from hd2ctl.messages import RecordingEntry
+from hd2ctl.recordings.csv_export import iter_csv
+from hd2ctl.recordings.listing import list_recordings, open_recording
 
 
 class RecordingsDir:
@@ -17,18 +18,18 @@ class RecordingsDir:
     def __init__(self, directory: Path) -> None:
         self.directory = directory
 
-    def list(self) -> list[dict[str, Any]]:
+    def list(self) -> list[RecordingEntry]:
         return [
-            {
-                "id": r.id,
-                "size_bytes": r.size_bytes,
-                "started_at": r.started_at,
-                "complete": r.complete,
-                "recording": r.recording,
-                "tick_count": r.tick_count,
-                "url": f"/api/recordings/{r.id}",
-                "csv_url": f"/api/recordings/{r.id}?format=csv",
-            }
+            RecordingEntry(
+                id=r.id,
+                size_bytes=r.size_bytes,
+                started_at=r.started_at,
+                complete=r.complete,
+                recording=r.recording,
+                tick_count=r.tick_count,
+                url=f"/api/recordings/{r.id}",
+                csv_url=f"/api/recordings/{r.id}?format=csv",
+            )
             for r in reversed(list_recordings(self.directory))
         ]
 

@@ -19,6 +19,7 @@ __all__ = [
     "LinkStats",
     "LoopFigures",
     "LossFigures",
+    "RecordingEntry",
     "ReferenceLimits",
     "ReferenceState",
     "RttFigures",
@@ -291,3 +292,16 @@ class LinkReport(_Message, frozen=True, kw_only=True):
             dropped=s.drops_total,
             monitor=s,
         )
+
+
+class RecordingEntry(_Message, frozen=True, kw_only=True):
+    """GET /api/recordings: one recording on disk (docs/recordings.md, "Listing")."""
+
+    id: str
+    size_bytes: int
+    started_at: Annotated[str, Meta(description="UTC, ISO 8601")]
+    complete: Annotated[bool, Meta(description="ends with its footer: stopped normally")]
+    recording: Annotated[bool, Meta(description="being written now")]
+    tick_count: int | None
+    url: str
+    csv_url: str

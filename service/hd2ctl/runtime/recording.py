@@ -21,7 +21,7 @@ from typing import Any
 
 from hd2ctl.messages import Event, Frame, event_record, json_schema
 from hd2ctl.messages.events import event_record_schema
-from hd2ctl.runtime.recorder import Recorder, config_message_schema
+from hd2ctl.recordings.writer import Recorder, config_message_schema
 from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger(__name__)

@@ -21,9 +21,8 @@ File layout, one file per run, ``<directory>/<id>.mcap`` with ``id`` like
 * a normal stop writes the summary (schemas, channels, statistics, chunk and metadata indexes,
   summary offsets) and the footer, so ``mcap.reader.make_reader`` and Foxglove seek by index.
 
-Reading: :func:`read_ticks`, :func:`read_events`, :func:`read_config` and :func:`iter_csv`
-read a finished file through its index and a killed one (no summary, no footer, maybe a torn
-last record) record by record up to the first incomplete or damaged record.
+Reading back is recordings/reader.py's job, listing recordings/listing.py's, the CSV export
+recordings/csv_export.py's.
 
 The caller hands over ownership of each frame: it must not mutate the dict (or anything nested
 in it) after the call, because it is serialised later, on the writer thread.
@@ -33,73 +32,41 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import csv
 import fcntl
-import io
 import json
 import logging
 import operator
 import os
 import platform
-import re
 import secrets
-import struct
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from itertools import chain
 from pathlib import Path
 from queue import Empty, SimpleQueue
 from typing import IO, Any, Final, Literal, Protocol
 
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Schema, Statistics, SummaryOffset
-from mcap.stream_reader import breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from hd2ctl import __version__
 from hd2ctl.messages import encode
+from hd2ctl.recordings.format import SUFFIX, TOPICS, RecordingInfo, started_at
+from hd2ctl.recordings.listing import describe
 
 __all__ = [
-    "CONFIG_TOPIC",
-    "EVENT_TOPIC",
-    "RECORDING_ID_PATTERN",
-    "TICK_TOPIC",
-    "InvalidRecordingIdError",
-    "ReadResult",
-    "RecordedMessage",
     "Recorder",
     "RecorderError",
     "RecorderStats",
-    "RecordingInfo",
-    "iter_csv",
-    "list_recordings",
-    "open_recording",
-    "read_config",
-    "read_events",
-    "read_ticks",
-    "tick_schema_for",
+    "config_message_schema",
 ]
 
 log = logging.getLogger(__name__)
 
-TICK_TOPIC: Final = "/tick"
-EVENT_TOPIC: Final = "/event"
-CONFIG_TOPIC: Final = "/config"
-
-#: A recording id: UTC start time to the second, "-", 6 lowercase hex digits. ASCII only.
-RECORDING_ID_PATTERN: Final = re.compile(r"[0-9]{8}T[0-9]{6}Z-[0-9a-f]{6}")
-_SUFFIX: Final = ".mcap"
-_MAGIC: Final = b"\x89MCAP0\r\n"
-_FOOTER_TAIL: Final = 1 + 8 + 20 + len(_MAGIC)  # footer record (opcode, length, body) + magic
 _U64_MAX: Final = (1 << 64) - 1
 _U32: Final = 1 << 32
-_CSV_TIME_COLUMN: Final = "log_time_ns"
 _POLL_S: Final = 0.01  # how often the writer thread drains the queue
 
 DEFAULT_TICK_SCHEMA: Final[Mapping[str, Any]] = {"type": "object"}
@@ -150,39 +117,11 @@ _COMPRESSION: Final = {
     "none": CompressionType.NONE,
 }
 
-# Channels, in registration order (channel ids 1, 2, 3 in the file).
-_TICK, _EVENT, _CONFIG = 0, 1, 2
-_TOPICS: Final = (TICK_TOPIC, EVENT_TOPIC, CONFIG_TOPIC)
+_TICK, _EVENT, _CONFIG = 0, 1, 2  # channel indexes, in the order of TOPICS
 
 
 class RecorderError(RuntimeError):
     """The recorder was used out of order (a second start_run) or its writer failed."""
-
-
-class InvalidRecordingIdError(ValueError):
-    """A recording id that does not match RECORDING_ID_PATTERN (so cannot name a file)."""
-
-
-@dataclass(frozen=True, slots=True)
-class RecordingInfo:
-    """One recording on disk.
-
-    ``complete``: the file ends with its footer (the run was stopped normally). ``tick_count``:
-    the number of /tick messages, read from the file's statistics when it is complete; None
-    when that would need a scan of the file (an unfinished or killed recording).
-    ``recording``: a Recorder, in this process or another, is writing the file now (it holds
-    an exclusive ``flock`` on it from creation until the file is closed) and the footer is
-    not there yet. At most one of ``complete`` and ``recording`` is true; neither is for a
-    killed run's file.
-    """
-
-    id: str
-    path: Path
-    size_bytes: int
-    started_at: str
-    complete: bool
-    tick_count: int | None
-    recording: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -200,35 +139,6 @@ class RecorderStats:
     queue_max: int
     bytes: int
     last_flush_age_s: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class RecordedMessage:
-    """One message read back: its log time, its channel sequence number, the decoded JSON."""
-
-    t_ns: int
-    sequence: int
-    data: dict[str, Any]
-
-
-@dataclass(frozen=True, slots=True)
-class ReadResult:
-    """Messages of one channel read back from a recording.
-
-    complete: the file had its footer and was read through its index (with make_reader, in
-    log-time order); otherwise it was read record by record (in the order written, the same
-    when t_ns never goes back) up to the first incomplete or damaged record, and
-    ``ignored_bytes`` is how much of the file came after that point.
-    """
-
-    messages: tuple[RecordedMessage, ...]
-    complete: bool
-    ignored_bytes: int
-
-    @property
-    def recovered(self) -> int:
-        """How many messages were read."""
-        return len(self.messages)
 
 
 class _McapWriter(Protocol):
@@ -259,39 +169,6 @@ def _encode(obj: Any) -> bytes:
         raise ValueError("circular reference") from exc
 
 
-def tick_schema_for(example: Mapping[str, Any]) -> dict[str, Any]:
-    """A JSON schema (as a dict) for tick frames shaped like ``example``.
-
-    Numbers (int or float) are ``number``, lists take the schema of their first item. Pass the
-    result as ``Recorder(tick_schema=...)`` so Foxglove knows the fields of /tick.
-    """
-    schema = _schema_of(example)
-    schema["title"] = "hd2ctl tick"
-    return schema
-
-
-def _schema_of(value: Any) -> dict[str, Any]:
-    if isinstance(value, bool):
-        return {"type": "boolean"}
-    if isinstance(value, int | float):
-        return {"type": "number"}
-    if isinstance(value, str):
-        return {"type": "string"}
-    if value is None:
-        return {"type": "null"}
-    if isinstance(value, Mapping):
-        return {
-            "type": "object",
-            "properties": {str(k): _schema_of(v) for k, v in value.items()},
-        }
-    if isinstance(value, list | tuple):
-        return {"type": "array", "items": _schema_of(value[0]) if value else {}}
-    tolist = getattr(value, "tolist", None)  # numpy values
-    if callable(tolist):
-        return _schema_of(tolist())
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
 # --- writing ---------------------------------------------------------------------------------
 
 
@@ -300,12 +177,6 @@ def _check_t_ns(t_ns: int) -> int:
     if not 0 <= t <= _U64_MAX:
         raise ValueError(f"t_ns must be in [0, 2**64), got {t}")
     return t
-
-
-def _started_at(recording_id: str) -> str:
-    """ISO 8601 UTC time encoded in a recording id ("2026-12-13T02:15:00Z")."""
-    stamp = datetime.strptime(recording_id[:16], "%Y%m%dT%H%M%SZ")
-    return stamp.strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 # A queued item: (channel, t_ns, sequence, payload). None tells the writer to finish.
@@ -472,7 +343,7 @@ class Recorder:
         run = self._run
         if run is None:
             return None
-        return RecordingInfo(run.id, run.path, run.size, _started_at(run.id), False, None, True)
+        return RecordingInfo(run.id, run.path, run.size, started_at(run.id), False, None, True)
 
     def start_run(self, config: Mapping[str, Any], *, t_ns: int) -> RecordingInfo:
         """Open a new recording, write /config (``config`` and run metadata) at ``t_ns``.
@@ -517,7 +388,7 @@ class Recorder:
                         MessageEncoding.JSON,
                         writer.register_schema(name, SchemaEncoding.JSONSchema, data),
                     )
-                    for topic, (name, data) in zip(_TOPICS, schemas, strict=True)
+                    for topic, (name, data) in zip(TOPICS, schemas, strict=True)
                 )
                 writer.add_metadata(
                     "hd2ctl.run", {k: str(v) for k, v in run_meta.items() if k != "host"}
@@ -543,13 +414,13 @@ class Recorder:
             atexit.register(self._stop_at_exit)
             log.info("recording %s to %s", recording_id, path)
             return RecordingInfo(
-                recording_id, path, run.size, _started_at(recording_id), False, None, True
+                recording_id, path, run.size, started_at(recording_id), False, None, True
             )
 
     def _create_file(self, started: datetime) -> tuple[str, Path, IO[bytes]]:
         for _ in range(8):
             recording_id = f"{started:%Y%m%dT%H%M%SZ}-{secrets.token_hex(3)}"
-            path = self.directory / f"{recording_id}{_SUFFIX}"
+            path = self.directory / f"{recording_id}{SUFFIX}"
             try:
                 file = open(path, "xb")  # noqa: SIM115 (kept open for the run, closed by _finish)
             except FileExistsError:
@@ -592,7 +463,7 @@ class Recorder:
                 dropped,
                 run.size,
             )
-            return _describe(run.path)
+            return describe(run.path)
 
     def _stop_at_exit(self) -> None:
         try:
@@ -665,7 +536,7 @@ class Recorder:
             run.rejected += 1
             if run.rejected == 1:
                 log.warning(
-                    "recording %s: a %s message not recorded: %s", run.id, _TOPICS[channel], exc
+                    "recording %s: a %s message not recorded: %s", run.id, TOPICS[channel], exc
                 )
             return
         run.writer.add_message(run.channel_ids[channel], t, data, t, seq % _U32)
@@ -726,287 +597,3 @@ def _fsync_directory(directory: Path) -> None:
         os.close(fd)
 
 
-# --- listing ---------------------------------------------------------------------------------
-
-
-def list_recordings(directory: str | os.PathLike[str]) -> list[RecordingInfo]:
-    """The recordings in ``directory``, oldest first (files named ``<id>.mcap`` only)."""
-    root = Path(directory)
-    if not root.is_dir():
-        return []
-    found = [
-        _describe(p)
-        for p in root.iterdir()
-        if p.suffix == _SUFFIX and RECORDING_ID_PATTERN.fullmatch(p.stem) and p.is_file()
-    ]
-    return sorted(found, key=lambda info: info.id)
-
-
-def open_recording(directory: str | os.PathLike[str], recording_id: str) -> RecordingInfo:
-    """The recording ``recording_id`` in ``directory``.
-
-    Raises InvalidRecordingIdError (a ValueError) for anything that is not a recording id
-    (so no path can be smuggled in), FileNotFoundError when there is no such recording.
-    """
-    if not isinstance(recording_id, str) or not RECORDING_ID_PATTERN.fullmatch(recording_id):
-        raise InvalidRecordingIdError(
-            f"invalid recording id {recording_id!r}: expected YYYYMMDDTHHMMSSZ-xxxxxx"
-        )
-    path = Path(directory) / f"{recording_id}{_SUFFIX}"
-    if not path.is_file():
-        raise FileNotFoundError(f"no recording {recording_id} in {directory}")
-    return _describe(path)
-
-
-def _describe(path: Path) -> RecordingInfo:
-    with open(path, "rb") as f:
-        # the lock first: a writer that finishes after this still shows as complete below,
-        # never as neither complete nor recording
-        locked = _locked(f)
-        size = os.fstat(f.fileno()).st_size
-        footer = _read_footer(f, size)
-        ticks = None
-        if footer is not None:
-            try:
-                ticks = _tick_count(f, footer, size)
-            except Exception:  # a damaged summary: the count is just not cheap to know
-                ticks = None
-        recording = footer is None and locked
-    return RecordingInfo(
-        id=path.stem,
-        path=path,
-        size_bytes=size,
-        started_at=_started_at(path.stem),
-        complete=footer is not None,
-        tick_count=ticks,
-        recording=recording,
-    )
-
-
-def _locked(f: IO[bytes]) -> bool:
-    """Whether a Recorder holds the file's write lock (it is writing the file)."""
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return True
-    fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-    return False
-
-
-def _read_footer(f: IO[bytes], size: int) -> Footer | None:
-    """The footer when the file ends with one (a finished recording), else None."""
-    if size < len(_MAGIC) + _FOOTER_TAIL:
-        return None
-    f.seek(size - _FOOTER_TAIL)
-    tail = f.read(_FOOTER_TAIL)
-    opcode, length = struct.unpack_from("<BQ", tail)
-    if opcode != Opcode.FOOTER or length != 20 or tail[-len(_MAGIC) :] != _MAGIC:
-        return None
-    footer: Footer = Footer.read(_stream(tail[9:29]))
-    return footer
-
-
-def _tick_count(f: IO[bytes], footer: Footer, size: int) -> int | None:
-    """/tick messages from the statistics, found through the summary offsets (a few reads)."""
-    if footer.summary_offset_start == 0:
-        return None
-    groups: dict[int, SummaryOffset] = {}
-    footer_start = size - _FOOTER_TAIL
-    for opcode, body in _records(f, footer.summary_offset_start, footer_start):
-        if opcode == Opcode.SUMMARY_OFFSET:
-            offset: SummaryOffset = SummaryOffset.read(_stream(body))
-            groups[offset.group_opcode] = offset
-    channels, stats = groups.get(Opcode.CHANNEL), groups.get(Opcode.STATISTICS)
-    if channels is None or stats is None:
-        return None
-    tick_ids = set()
-    for opcode, body in _records(
-        f, channels.group_start, channels.group_start + channels.group_length
-    ):
-        if opcode == Opcode.CHANNEL:
-            channel: Channel = Channel.read(_stream(body))
-            if channel.topic == TICK_TOPIC:
-                tick_ids.add(channel.id)
-    for opcode, body in _records(f, stats.group_start, stats.group_start + stats.group_length):
-        if opcode == Opcode.STATISTICS:
-            statistics: Statistics = Statistics.read(_stream(body))
-            return sum(statistics.channel_message_counts.get(i, 0) for i in tick_ids)
-    return None
-
-
-# --- reading ---------------------------------------------------------------------------------
-
-
-def _stream(body: bytes) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(body))
-
-
-def _records(f: IO[bytes], start: int, end: int) -> Iterator[tuple[int, bytes]]:
-    """(opcode, body) of each whole record in [start, end); stops at the first torn one."""
-    f.seek(start)
-    pos = start
-    while pos + 9 <= end:
-        head = f.read(9)
-        if len(head) < 9:
-            return
-        opcode, length = struct.unpack("<BQ", head)
-        if length > end - pos - 9:
-            return
-        body = f.read(length)
-        if len(body) < length:
-            return
-        pos += 9 + length
-        yield opcode, body
-
-
-class _Scan:
-    """Messages of one topic in a recording, finished or not; see ReadResult for the fields."""
-
-    def __init__(self, path: str | os.PathLike[str], topic: str) -> None:
-        self.path = Path(path)
-        self.topic = topic
-        self.complete = False
-        self.ignored_bytes = 0
-
-    def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
-        """(log_time, sequence, data) of each message, in log-time order."""
-        with open(self.path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            if _read_footer(f, size) is not None:
-                f.seek(0)
-                reader = make_reader(f, validate_crcs=True)
-                try:
-                    summary = reader.get_summary()
-                except Exception as exc:  # a damaged summary: the data section may be fine
-                    log.warning("%s: unreadable summary (%s); scanning the records", self.path, exc)
-                    summary = None
-                if summary is not None and summary.chunk_indexes:
-                    self.complete = True
-                    for _, _, message in reader.iter_messages(topics=[self.topic]):
-                        yield message.log_time, message.sequence, message.data
-                    return
-            yield from self._records_of(f, size)
-
-    def _records_of(self, f: IO[bytes], size: int) -> Iterator[tuple[int, int, bytes]]:
-        """The truncated-file path: record by record, up to the first torn or bad record."""
-        f.seek(0)
-        if f.read(len(_MAGIC)) != _MAGIC:
-            if size < len(_MAGIC):  # killed before the magic reached the disk
-                self.ignored_bytes = size
-                return
-            raise ValueError(f"{self.path} is not an MCAP file")
-        wanted: set[int] = set()
-        good_end = len(_MAGIC)
-        for opcode, body in _records(f, good_end, size):
-            try:
-                if opcode == Opcode.CHUNK:
-                    chunk: Chunk = Chunk.read(_stream(body))
-                    records = breakup_chunk(chunk, validate_crc=True)
-                elif opcode in (Opcode.CHANNEL, Opcode.MESSAGE, Opcode.SCHEMA):
-                    records = [_parse(opcode, body)]
-                elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
-                    good_end = size  # the data section ended: nothing is missing
-                    break
-                elif opcode == 0:  # not an opcode: zeros after a crash, or garbage
-                    break
-                else:
-                    records = []
-            except Exception as exc:  # a whole record that does not parse: damaged, stop here
-                log.warning("%s: damaged record at byte %d: %s", self.path, good_end, exc)
-                break
-            good_end += 9 + len(body)
-            for record in records:
-                if isinstance(record, Channel) and record.topic == self.topic:
-                    wanted.add(record.id)
-                elif isinstance(record, Message) and record.channel_id in wanted:
-                    yield record.log_time, record.sequence, record.data
-        self.ignored_bytes = size - good_end
-
-
-def _parse(opcode: int, body: bytes) -> Channel | Message | Schema:
-    if opcode == Opcode.CHANNEL:
-        channel: Channel = Channel.read(_stream(body))
-        return channel
-    if opcode == Opcode.MESSAGE:
-        message: Message = Message.read(_stream(body), len(body))
-        return message
-    schema: Schema = Schema.read(_stream(body))
-    return schema
-
-
-def _read(path: str | os.PathLike[str], topic: str) -> ReadResult:
-    scan = _Scan(path, topic)
-    messages = tuple(RecordedMessage(t, seq, json.loads(data)) for t, seq, data in scan)
-    return ReadResult(messages, scan.complete, scan.ignored_bytes)
-
-
-def read_ticks(path: str | os.PathLike[str]) -> ReadResult:
-    """All /tick messages of a recording, finished or killed (see ReadResult)."""
-    return _read(path, TICK_TOPIC)
-
-
-def read_events(path: str | os.PathLike[str]) -> ReadResult:
-    """All /event messages of a recording, finished or killed."""
-    return _read(path, EVENT_TOPIC)
-
-
-def read_config(path: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """The /config message (``{"run": {...}, "config": {...}}``), None if it is missing."""
-    messages = _read(path, CONFIG_TOPIC).messages
-    return messages[0].data if messages else None
-
-
-# --- CSV -------------------------------------------------------------------------------------
-
-
-def _flatten(value: Any, prefix: str, out: dict[str, Any]) -> dict[str, Any]:
-    """Nested dicts as ``a.b``, lists as ``name[0]``, ``name[1]``..., leaves as they are."""
-    if isinstance(value, dict):
-        for key, item in value.items():
-            _flatten(item, f"{prefix}.{key}" if prefix else str(key), out)
-    elif isinstance(value, list):
-        for i, item in enumerate(value):
-            _flatten(item, f"{prefix}[{i}]", out)
-    else:
-        out[prefix] = value
-    return out
-
-
-def _cell(value: Any) -> str | int | float:
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float | str):
-        return value
-    return json.dumps(value, separators=(",", ":"))  # an empty list or dict
-
-
-def iter_csv(path: str | os.PathLike[str]) -> Iterator[str]:
-    """The /tick channel as CSV lines (each ending in "\\n"), streamed one chunk at a time.
-
-    Columns: ``log_time_ns``, then the flattened keys of the first frame in its key order.
-    Later frames fill those columns: a missing key is an empty cell, a new key is left out.
-    Works on killed recordings too (up to where they were cut).
-    """
-    buffer = io.StringIO()
-    out = csv.writer(buffer, lineterminator="\n")
-
-    def line(row: list[Any]) -> str:
-        buffer.seek(0)
-        buffer.truncate()
-        out.writerow(row)
-        return buffer.getvalue()
-
-    messages = iter(_Scan(path, TICK_TOPIC))
-    first = next(messages, None)
-    if first is None:
-        yield line([_CSV_TIME_COLUMN])
-        return
-    columns = list(_flatten(json.loads(first[2]), "", {}))
-    with_time = _CSV_TIME_COLUMN not in columns
-    yield line([_CSV_TIME_COLUMN, *columns] if with_time else columns)
-    for t, _, data in chain([first], messages):
-        flat = _flatten(json.loads(data), "", {})
-        row = [_cell(flat.get(c)) for c in columns]
-        yield line([t, *row] if with_time else row)
