@@ -30,8 +30,6 @@ def pytest_configure(config: Any) -> None:
     settings.register_profile("mutation", deadline=None, derandomize=True, max_examples=10)
 
 
-
-
 @pytest.fixture(scope="session")
 def installed_hd2ctl(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The console script of the wheel docs/deploy.md's commands build and install, in a

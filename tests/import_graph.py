@@ -97,5 +97,3 @@ def violations(
                     if target is not None:
                         stack.append((target, (*chain, ".".join(parts[:depth]))))
     return bad
-
-

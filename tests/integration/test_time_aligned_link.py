@@ -24,6 +24,7 @@ RUN_S, SCORE_FROM_S = 20.0, 3.0
 def _frames(url: str, seconds: float) -> list[dict[str, Any]]:
     """Frames at 100 Hz (every third tick): the reference between them is interpolated (its
     chord sag over 9 ms is micrometres), and a client at every tick loads the 2-core VM."""
+
     async def run() -> list[dict[str, Any]]:
         out: list[dict[str, Any]] = []
         async with websockets.connect(url.replace("http", "ws") + "/ws/telemetry?rate=100") as ws:

@@ -106,9 +106,7 @@ def test_the_api_process_loads_no_numerics() -> None:
     )
     loaded = set(json.loads(out.stdout))
     assert set(API_PROCESS) <= loaded
-    numeric = sorted(
-        m for m in loaded if any(m == n or m.startswith(n + ".") for n in NUMERICS)
-    )
+    numeric = sorted(m for m in loaded if any(m == n or m.startswith(n + ".") for n in NUMERICS))
     assert numeric == [], numeric
     numeric_packages = sorted(
         m

@@ -17,6 +17,7 @@ import pytest
 from hd2ctl.config import ServiceConfig
 from hd2ctl.link.monitor import LinkState
 from hd2ctl.messages import RunAction, Status
+from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
 from hd2ctl.runtime.service import ControlService
 
@@ -98,10 +99,15 @@ def test_the_history_keeps_the_last_200_transitions() -> None:
 
 
 # --- the service's guards --------------------------------------------------------------------
+def _service(config: ServiceConfig) -> ControlService:
+    """The service as `hd2ctl serve` builds it: on a link to a robot (one that never answers)."""
+    return ControlService(config, build_link(config, ("127.0.0.1", 9)))
+
+
 def _running(**control: object) -> ControlService:
     """A service, as `hd2ctl serve` builds it, put in RUNNING (its thread not started)."""
     config = ServiceConfig.model_validate({"control": control})
-    svc = ControlService(config, ("127.0.0.1", 9))
+    svc = _service(config)
     svc.machine.start(0.0, link_ok=True)
     return svc
 
@@ -122,7 +128,7 @@ def test_a_lost_link_is_ignored_when_the_guard_is_off_and_when_not_running() -> 
     svc = _running(fault_on_link_lost=False)
     svc._safety_checks(1.0, fresh=False)
     assert svc.machine.state is State.RUNNING and not svc.events
-    idle = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    idle = _service(ServiceConfig())
     idle._safety_checks(1.0, fresh=False)
     assert idle.machine.state is State.IDLE and not idle.events
 
@@ -148,7 +154,7 @@ def test_heavy_loss_in_either_direction_faults_with_the_sequential_test_figures(
 
 
 def test_heavy_loss_refuses_a_start_and_the_guard_off_allows_it() -> None:
-    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc = _service(ServiceConfig())
     svc.counters.samples = 1
     mon = svc.link.monitor
     for k in range(400):  # 1.2 s of telemetry: the link leaves LOST (the start's other check)
@@ -160,9 +166,7 @@ def test_heavy_loss_refuses_a_start_and_the_guard_off_allows_it() -> None:
     assert svc._heavy_loss() is not None
     with pytest.raises(TransitionRefusedError, match="start refused: link loss"):
         svc._apply(RunAction("start"), 1.2)
-    off = ControlService(
-        ServiceConfig.model_validate({"control": {"loss_fault": 0.0}}), ("127.0.0.1", 9)
-    )
+    off = _service(ServiceConfig.model_validate({"control": {"loss_fault": 0.0}}))
     while not off.link.monitor.down_loss_test.decided:
         off.link.monitor.down_loss_test.update(lost=1, received=1)
     assert off._heavy_loss() is None
@@ -290,7 +294,7 @@ def test_estop_is_logged_with_its_reason_and_time(caplog: pytest.LogCaptureFixtu
 
 
 def test_start_needs_a_link_that_is_not_lost_and_a_sample() -> None:
-    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc = _service(ServiceConfig())
     svc.counters.samples = 5  # samples, but the monitor still LOST
     with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
         svc._apply(RunAction("start"), 0.0)
@@ -302,7 +306,7 @@ def test_start_needs_a_link_that_is_not_lost_and_a_sample() -> None:
 
 
 def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() -> None:
-    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc = _service(ServiceConfig())
     _link_ok(svc)
     svc.reference.robot.reset(5.0, 6.0, 1.0)  # left elsewhere by a previous run
     status = svc._apply(RunAction("start"), 1.0)
@@ -327,7 +331,7 @@ def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() ->
 
 
 def test_a_start_resets_every_controller_for_a_bumpless_switch_in() -> None:
-    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc = _service(ServiceConfig())
     _link_ok(svc)
     st = svc.engine.controllers["super_twisting"]
     st.nu[:] = 5.0  # an integrator left wound up by an earlier run
@@ -372,7 +376,7 @@ def test_fault_hands_the_machine_its_reason() -> None:
 
 
 def test_start_and_stop_transitions_carry_the_request_time_and_resets_are_counted() -> None:
-    svc = ControlService(ServiceConfig(), ("127.0.0.1", 9))
+    svc = _service(ServiceConfig())
     _link_ok(svc)
     svc._apply(RunAction("start"), 1.25)
     assert svc.machine.history[-1].t == 1.25

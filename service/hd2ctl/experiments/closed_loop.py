@@ -5,8 +5,11 @@ the embedded emulator in cli.py). The wall is kept all the same: the laptop side
 identifier, controllers) is built from the geometry and the sample time only, and sees the
 plant only through :class:`~hd2ctl.types.Measurement`.
 
-The simulated link (docs/results.md) has a delay in ticks and a loss probability per
-direction, and the robot holds the newest command it has until its watchdog stops it.
+The robot's side is the firmware model of the emulator and the simulated robot
+(robot/firmware.py: its watchdog, e-stop latch, voltage saturation and sensors around the
+plant), here with ideal drivers (no PWM steps) and a measured pose (no odometry), clocked
+tick by tick. The simulated link (docs/results.md) has a delay in ticks and a loss
+probability per direction.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hd2ctl.control.reference import VelocityProfile
+from hd2ctl.link.protocol import NO_SEQ, CommandFlags, TelemetryPayload, make_command
+from hd2ctl.robot.firmware import Firmware, FirmwareConfig
 from hd2ctl.robot.plant import (
     DisturbanceTorque,
     ParameterChange,
@@ -100,14 +105,32 @@ class Trace:
     probes: tuple[Probe, ...] = ()
 
 
+WATCHDOG_S = 0.1  # the robot's watchdog (the service's default robot.watchdog)
+
+
+def robot_for(sc: Scenario, plant: TrackedRobotPlant, rng: np.random.Generator) -> Firmware:
+    """The robot of a scenario: the firmware model around ``plant``, sampling at tick
+    boundaries from tick 0, with ideal drivers and the scenario's sensor measuring the whole
+    state (pose included)."""
+    config = FirmwareConfig(
+        period_s=sc.T,
+        watchdog_s=WATCHDOG_S,
+        pwm_bits=None,
+        sensors=sc.sensor or SensorModel(),
+        odometry=False,
+    )
+    return Firmware(config, plant=plant, rng=rng, session=1, first_boundary_us=0)
+
+
 def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Trace:
     """Run the scenario; ``progress(ticks)`` is called every 500 ticks.
 
     Robot and laptop tick together every T. At tick k the robot samples x(k) and sends it
     (it arrives ``delay_down`` ticks later unless lost); the laptop runs one engine tick on
     the samples that arrived and sends command k (it arrives ``delay_up`` ticks later unless
-    lost); the robot applies the newest command it holds over [k, k+1], or zero volts once
-    no command has arrived for its watchdog time (100 ms).
+    lost); the robot (the firmware model) takes the commands that arrived and applies the
+    newest one over [k, k+1], or zero volts once no command has arrived within its watchdog
+    time (100 ms).
     """
     # one stream per source of randomness (SeedSequence.spawn), so two runs that differ only
     # in the controller, the scheme or the loss rate see the same sensor noise, and a loss
@@ -121,13 +144,14 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         disturbance=sc.disturbance,
         parameter_change=sc.parameter_change,
     )
+    robot = robot_for(sc, plant, noise_rng)
+    period_us = robot.period_us
     geometry = sc.plant.geometry  # the one thing the laptop side is told about the robot
     engine = build_engine(geometry, sc.T, sc.settings, sc.controller, seed=sc.seed)
     # the service's reference generator, with the same acceleration limits
     refgen = ReferenceGenerator(sc.T, sc.reference_limits)
     refgen.apply_profile(sc.profile)
     refgen.restart_at(np.array(sc.x0))
-    watchdog_ticks = max(1, round(0.1 / sc.T))
 
     n = round(sc.duration / sc.T)
     tr = {
@@ -145,21 +169,25 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
     }
     downlink: deque[tuple[int, Measurement]] = deque()  # telemetry in flight
     uplink: deque[tuple[int, int, FloatArray]] = deque()  # commands in flight
-    held_seq, held_u, last_rx = -1, np.zeros(2), 0
-    applied_seq, u_applied = -1, np.zeros(2)  # what the robot applied over [k-1, k]
     probes: list[Probe] = []
     newest: tuple[int, FloatArray] | None = None
     for k in range(n):
+        now_us = k * period_us
         # robot: sample and send
-        x_true = plant.x
-        y = sc.sensor.measure(x_true, noise_rng) if sc.sensor is not None else x_true
+        packet = robot.end_interval(now_us)
+        x_true = robot.true_state
+        assert packet is not None and isinstance(packet.payload, TelemetryPayload)
+        sample = packet.payload
+        if k:  # what the robot applied over [k-1, k]
+            tr["u_applied"][k - 1] = sample.u_applied
         if not (down_rng.random() < sc.loss_down):
+            applied = sample.applied_command_seq
             meas = Measurement(
                 t=k * sc.T,
-                x=y,
-                u_applied=u_applied,
+                x=np.array(sample.state),
+                u_applied=np.array(sample.u_applied),
                 seq=k,
-                applied_command_seq=applied_seq,
+                applied_command_seq=-1 if applied == NO_SEQ else applied,
                 t_local=k * sc.T,  # one clock for both sides here
                 t_arrival=(k + sc.delay_down) * sc.T,
             )
@@ -175,18 +203,14 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         out = engine.tick(samples, reference, now=k * sc.T)
         if not (up_rng.random() < sc.loss_up):
             uplink.append((k + sc.delay_up, out.seq, np.array(out.command.u)))
-        # robot: take in commands, watchdog, apply over [k, k+1]
+        # robot: take in the commands that arrived, then choose the voltages of [k, k+1]
         while uplink and uplink[0][0] <= k:
             _, seq, u = uplink.popleft()
-            last_rx = k
-            if seq > held_seq:
-                held_seq, held_u = seq, u
-        if k - last_rx >= watchdog_ticks:
-            applied_seq, u_cmd = -1, np.zeros(2)
-        else:
-            applied_seq, u_cmd = held_seq, held_u
-        plant.step(u_cmd, sc.T)
-        u_applied = plant.u_applied
+            command = make_command(
+                seq, float(u[0]), float(u[1]), flags=CommandFlags.ENABLE, timestamp_us=now_us
+            )
+            robot.receive_packet(command, now_us)
+        robot.begin_interval(now_us)
 
         tr["x"][k] = x_true
         if out.sample is not None:
@@ -202,7 +226,6 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
             reference.omega_r,
         )
         tr["u"][k] = out.command.u
-        tr["u_applied"][k] = u_applied
         tr["lost"][k] = 0.0 if out.measured else 1.0
         tr["horizon"][k] = out.horizon
         tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
@@ -214,6 +237,10 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
             )  # fmt: skip
         if progress is not None and (k + 1) % 500 == 0:
             progress(500)
+    if n:  # the last interval's voltages: the telemetry of tick n would report them
+        last = robot.end_interval(n * period_us)
+        assert last is not None and isinstance(last.payload, TelemetryPayload)
+        tr["u_applied"][n - 1] = last.payload.u_applied
     if progress is not None:
         progress(n % 500)
     return Trace(t=np.arange(n, dtype=np.float64) * sc.T, probes=tuple(probes), **tr)

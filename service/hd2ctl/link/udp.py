@@ -35,8 +35,9 @@ import secrets
 import socket
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Final, Protocol
 
 import numpy as np
 
@@ -105,13 +106,20 @@ class LinkConfig:
             raise ValueError("key must be non-empty")
 
 
-def _now_us() -> int:
-    return time.monotonic_ns() // 1000
+class DatagramTransport(Protocol):
+    """What the link needs of a datagram transport: asyncio's, or an in-memory one (the
+    simulated robot's, robot/simulated.py)."""
+
+    def sendto(self, data: bytes, addr: Address) -> None: ...
+
+    def is_closing(self) -> bool: ...
+
+    def close(self) -> None: ...
+
+    def get_extra_info(self, name: str, default: object = None) -> object: ...
 
 
-def _measurement(
-    packet: Packet, arrival: float, clock: ClockEstimate | None
-) -> Measurement | None:
+def _measurement(packet: Packet, arrival: float, clock: ClockEstimate | None) -> Measurement | None:
     """The telemetry as a Measurement; ``t_local`` from the clock estimate (NaN: none yet)."""
     t = packet.payload
     if not isinstance(t, TelemetryPayload):  # pragma: no cover - only telemetry is kept
@@ -137,7 +145,7 @@ class _Protocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         try:
-            self._link._on_datagram(data, addr)
+            self._link.receive(data, addr)
         except Exception:  # a bug must not kill the transport; it is counted and logged
             self._link._internal_errors += 1
             log.exception("link: error while handling a datagram")
@@ -147,20 +155,25 @@ class _Protocol(asyncio.DatagramProtocol):
 
 
 class RobotLink:
-    """The robot over UDP: :meth:`read` / :meth:`write` (RobotIO), plus the link's state.
+    """The robot over UDP: :meth:`read` / :meth:`write` (RobotIO), plus the link's state
+    (the whole of link/port.py's RobotPort).
 
     Args:
         config: addresses, key, HELLO proposals, monitor thresholds.
+        clock: the laptop's clock, s (time.monotonic; a simulation's virtual clock).
     """
 
-    def __init__(self, config: LinkConfig | None = None) -> None:
+    def __init__(
+        self, config: LinkConfig | None = None, *, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.config = cfg = config if config is not None else LinkConfig()
+        self._clock = clock
         self.monitor = LinkMonitor(
             cfg.monitor,
-            now=time.monotonic(),
+            now=clock(),
             drop_reasons=tuple(str(r) for r in DropReason),
         )
-        self._transport: asyncio.DatagramTransport | None = None
+        self._transport: DatagramTransport | None = None
         self._robot: Address | None = None
         self._seq = 0
         self._session: int | None = None
@@ -194,13 +207,19 @@ class RobotLink:
         host, port = self.config.robot
         infos = await loop.getaddrinfo(host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM)
         robot_ip = str(infos[0][4][0])
-        self._robot = (robot_ip, int(port))
         transport, _ = await loop.create_datagram_endpoint(
             lambda: _Protocol(self), local_addr=self.config.local, family=socket.AF_INET
         )
+        self.attach(transport, (robot_ip, int(port)))
+        self._hello_task = asyncio.create_task(self._hello_loop(), name="hd2ctl-link-hello")
+
+    def attach(self, transport: DatagramTransport, robot: Address) -> None:
+        """Use ``transport`` to reach the robot at ``robot`` (start() attaches a UDP socket);
+        sends the first HELLO. Whoever attaches a transport calls :meth:`hello_due` and
+        :meth:`send_hello` every ``hello_interval_s`` (start()'s task does)."""
+        self._robot = robot
         self._transport = transport
         self.send_hello()  # before any command, so the robot knows its peer first
-        self._hello_task = asyncio.create_task(self._hello_loop(), name="hd2ctl-link-hello")
 
     async def close(self) -> None:
         """Stop the HELLO exchange and close the socket."""
@@ -224,8 +243,9 @@ class RobotLink:
     def local_address(self) -> Address:
         if self._transport is None:
             raise RuntimeError("the link is not started")
-        host, port = self._transport.get_extra_info("sockname")[:2]
-        return str(host), int(port)
+        name = self._transport.get_extra_info("sockname")
+        assert isinstance(name, tuple)
+        return str(name[0]), int(name[1])
 
     @property
     def robot_address(self) -> Address | None:
@@ -237,10 +257,14 @@ class RobotLink:
     async def _hello_loop(self) -> None:
         while True:
             await asyncio.sleep(self.config.hello_interval_s)
-            # also while LOST (docs/protocol.md): a robot that rebooted knows no peer and
-            # sends no telemetry until a HELLO names one, so nothing else would revive it
-            if self._hello_wanted or self.monitor.state is LinkState.LOST:
+            if self.hello_due():
                 self.send_hello()
+
+    def hello_due(self) -> bool:
+        """Whether the next HELLO (every hello_interval_s) should go out: until a HELLO_ACK,
+        and also while LOST (docs/protocol.md): a robot that rebooted knows no peer and
+        sends no telemetry until a HELLO names one, so nothing else would revive it."""
+        return self._hello_wanted or self.monitor.state is LinkState.LOST
 
     def send_hello(self) -> None:
         """Send one HELLO with a fresh nonce (proposing the configured period and watchdog)."""
@@ -254,7 +278,7 @@ class RobotLink:
             nonce=nonce,
             sample_period_us=round(cfg.sample_period_s * 1e6) if cfg.sample_period_s else 0,
             watchdog_timeout_us=round(cfg.watchdog_s * 1e6) if cfg.watchdog_s else 0,
-            timestamp_us=_now_us(),
+            timestamp_us=self._now_us(),
             session=self._session or 0,
         )
         self._send(encode(packet, key=cfg.key))
@@ -271,8 +295,12 @@ class RobotLink:
 
     # ------------------------------------------------------------- receive
 
-    def _on_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
-        now_us = _now_us()
+    def _now_us(self) -> int:
+        return int(self._clock() * 1e6)
+
+    def receive(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        """One datagram from ``addr`` (the transport's callback); never raises for bad input."""
+        now_us = self._now_us()
         now = now_us * 1e-6
         mon = self.monitor
         if self._robot is None or (str(addr[0]), addr[1]) != self._robot:
@@ -385,7 +413,7 @@ class RobotLink:
         The aligned identifier trains on each of them (docs/method.md §6). Also one tick for
         the monitor.
         """
-        now = time.monotonic()
+        now = self._clock()
         packets = list(self._pending)
         self._pending.clear()
         self._unread = False
@@ -431,7 +459,7 @@ class RobotLink:
             flags &= ~CommandFlags.ENABLE
         u1 = min(_U_ENCODE_LIMIT, max(-_U_ENCODE_LIMIT, u1))
         u2 = min(_U_ENCODE_LIMIT, max(-_U_ENCODE_LIMIT, u2))
-        now_us = _now_us()
+        now_us = self._now_us()
         echo_seq, echo_ts, hold = NO_SEQ, 0, 0
         if self._echo is not None:
             echo_seq, echo_ts, arrival = self._echo

@@ -111,5 +111,3 @@ def records(f: IO[bytes], start: int, end: int) -> Iterator[tuple[int, bytes]]:
             return
         pos += 9 + length
         yield opcode, body
-
-

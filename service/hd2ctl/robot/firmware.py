@@ -82,18 +82,24 @@ class FirmwareConfig:
     Attributes:
         period_s: sample period, s (default 3 ms, the real robot's).
         watchdog_s: watchdog time, s.
-        pwm_bits: resolution of the PWM duty cycle, bits (8 on the Arduino).
+        pwm_bits: resolution of the PWM duty cycle, bits (8 on the Arduino); None: ideal
+            drivers (the voltage saturates at the battery's, unquantised: the offline
+            simulation's, experiments/closed_loop.py).
         battery_v: supply voltage, V; None = the plant's ``u_max``.
         sensors: measurement noise and quantisation.
         fine_step_s: the plant's RK4 step, s.
+        odometry: report the pose integrated from the measured sprocket speeds (the robot's
+            firmware); False: the pose as the sensor model measures it (a pose sensor: the
+            offline simulation's).
     """
 
     period_s: float = 0.003
     watchdog_s: float = 0.100
-    pwm_bits: int = 8
+    pwm_bits: int | None = 8
     battery_v: float | None = None
     sensors: SensorModel = field(default_factory=SensorModel.hd2_like)
     fine_step_s: float = 1e-4
+    odometry: bool = True
 
     def __post_init__(self) -> None:
         lo, hi = PERIOD_RANGE_US
@@ -104,7 +110,9 @@ class FirmwareConfig:
             raise ValueError(
                 f"watchdog_s must be in [{lo / 1e6}, {hi / 1e6}] s, got {self.watchdog_s}"
             )
-        if isinstance(self.pwm_bits, bool) or not 1 <= self.pwm_bits <= 16:
+        if self.pwm_bits is not None and (
+            isinstance(self.pwm_bits, bool) or not 1 <= self.pwm_bits <= 16
+        ):
             raise ValueError(f"pwm_bits must be an int in [1, 16], got {self.pwm_bits}")
         if self.battery_v is not None and not (
             math.isfinite(self.battery_v) and self.battery_v > 0
@@ -195,11 +203,13 @@ class _Newest:
     flags: CommandFlags
 
 
-def pwm_voltage(u: float, battery_v: float, bits: int) -> tuple[float, bool]:
+def pwm_voltage(u: float, battery_v: float, bits: int | None) -> tuple[float, bool]:
     """The voltage an n-bit PWM of ``battery_v`` gives for the request ``u``, and whether it
-    was clipped. A non-finite request gives 0 V."""
+    was clipped (``bits`` None: ideal drivers, clipped only). A non-finite request gives 0 V."""
     if not math.isfinite(u):
         return 0.0, False
+    if bits is None:
+        return min(battery_v, max(-battery_v, u)), abs(u) > battery_v
     levels = (1 << bits) - 1
     clipped = abs(u) > battery_v
     duty = min(levels, round(abs(u) / battery_v * levels))
@@ -215,6 +225,10 @@ class Firmware:
         plant: a ready plant (its time must be 0).
         key: the HMAC shared key; when set, unsigned or badly signed packets are dropped.
         rng: random source of the sensor noise and the session id (a seed or a Generator).
+        session: the boot session id (None: drawn from ``rng``).
+        first_boundary_us: the first sample boundary, robot time (None: one period after
+            boot, as on the robot; 0: at boot, so that sample k is the state at k periods:
+            the offline simulation's tick k).
     """
 
     def __init__(
@@ -225,6 +239,8 @@ class Firmware:
         plant: TrackedRobotPlant | None = None,
         key: bytes | None = None,
         rng: np.random.Generator | int | None = None,
+        session: int | None = None,
+        first_boundary_us: int | None = None,
     ) -> None:
         self.config = config if config is not None else FirmwareConfig()
         self._plant = (
@@ -234,7 +250,7 @@ class Firmware:
         )
         self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self._key = key
-        self._session = int(self._rng.integers(1, _U32))
+        self._session = int(self._rng.integers(1, _U32)) if session is None else session
         p = self._plant.params
         self._half_r = 0.5 * p.r
         self._r_2R = p.r / (2.0 * p.R)
@@ -247,9 +263,12 @@ class Firmware:
         self._u = (0.0, 0.0)  # PWM voltages applied now
         self._iv_start_us = 0
         self._iv_integral = [0.0, 0.0]  # V µs
+        self._iv_cut = False  # the voltages changed within the interval (an e-stop)
+        self._iv_u = (0.0, 0.0)  # the voltages the interval began with
         self._iv_seq = NO_SEQ
         self._iv_flags = StatusFlags.WATCHDOG_TRIPPED
-        self._next_sample_us = self._period_us
+        self._next_sample_us = self._period_us if first_boundary_us is None else first_boundary_us
+        self._ended: int | None = None  # the boundary closed by end_interval, not yet begun
         self._sample_index = 0
         # commands
         self._seqs = ReplayWindow(_SEQ_WINDOW)
@@ -356,6 +375,11 @@ class Firmware:
         except DecodeError as exc:
             self._rejected[str(exc.reason)] += 1
             return Reception(False, exc.reason)
+        return self.receive_packet(packet, now_us, from_peer=from_peer)
+
+    def receive_packet(self, packet: Packet, now_us: int, *, from_peer: bool = True) -> Reception:
+        """Handle one packet already decoded (and checked: :meth:`receive` decodes the
+        datagram first; the offline simulation hands its commands over this way)."""
         payload = packet.payload
         if isinstance(payload, CommandPayload):
             if not from_peer:  # pragma: no cover - the type byte said HELLO
@@ -409,6 +433,7 @@ class Firmware:
         self._estop = True
         if self._u != (0.0, 0.0) or self._motors_on:
             self._advance_to(min(max(now_us, self._plant_us), self._next_sample_us))
+            self._iv_cut = self._iv_cut or self._u != (0.0, 0.0)
             self._u = (0.0, 0.0)
             self._iv_seq = NO_SEQ  # no single command drove this interval
         self._motors_on = False
@@ -474,7 +499,7 @@ class Firmware:
         dt_us = t_us - self._plant_us
         if dt_us <= 0:
             return
-        self._plant.step(self._u, dt_us * 1e-6)
+        self._plant.step(self._u, dt_us / 1e6)
         self._iv_integral[0] += self._u[0] * dt_us
         self._iv_integral[1] += self._u[1] * dt_us
         self._plant_us = t_us
@@ -487,22 +512,39 @@ class Firmware:
         with ``emit=False`` (a boundary the emulator ran too late to report: the plant still
         advances).
         """
+        packet = self.end_interval(now_us, emit=emit)
+        self.begin_interval(now_us)
+        return None if packet is None else encode(packet, key=self._key)
+
+    def end_interval(self, now_us: int, *, emit: bool = True) -> Packet | None:
+        """The first half of :meth:`sample`: advance the plant to the boundary, measure, and
+        give the TELEMETRY packet (None with ``emit=False``). The next interval's voltages are
+        chosen by :meth:`begin_interval`, which must follow (the offline simulation delivers
+        the tick's commands in between)."""
+        if self._ended is not None:
+            raise RuntimeError("end_interval twice: begin_interval first")
         boundary = self._next_sample_us
         self._advance_to(boundary)
         span = boundary - self._iv_start_us
-        u_avg = (self._iv_integral[0] / span, self._iv_integral[1] / span)
+        if span <= 0:  # a boundary at boot: nothing applied yet
+            u_avg = (0.0, 0.0)
+        elif self._iv_cut:
+            u_avg = (self._iv_integral[0] / span, self._iv_integral[1] / span)
+        else:  # one voltage all along: exactly it
+            u_avg = self._iv_u
         flags = self._iv_flags
         if self._estop:
             flags |= StatusFlags.ESTOP_LATCHED
         x = self._plant.x
         y = self.config.sensors.measure(x, self._rng)
-        self._integrate_odometry(float(y[3]), float(y[4]), span * 1e-6)
-        if self._reset_odometry:
-            self._odo = [0.0, 0.0, 0.0]
-            self._reset_odometry = False
-            flags |= StatusFlags.ODOMETRY_RESET
-        y[0], y[1], y[2] = self._odo
-        datagram: bytes | None = None
+        if self.config.odometry:
+            self._integrate_odometry(float(y[3]), float(y[4]), span * 1e-6)
+            if self._reset_odometry:
+                self._odo = [0.0, 0.0, 0.0]
+                self._reset_odometry = False
+                flags |= StatusFlags.ODOMETRY_RESET
+            y[0], y[1], y[2] = self._odo
+        packet: Packet | None = None
         if emit:
             echo_seq, echo_ts, hold = self._echo_fields(now_us)
             packet = make_telemetry(
@@ -524,14 +566,21 @@ class Firmware:
                 echo_hold_us=hold,
                 session=self._session,
             )
-            datagram = encode(packet, key=self._key)
             self._telemetry_sent += 1
         self._sample_index += 1
         if self._pending_period_us is not None:
             self._period_us = self._pending_period_us
             self._pending_period_us = None
+        self._ended = boundary
+        return packet
+
+    def begin_interval(self, now_us: int) -> None:
+        """The second half of :meth:`sample`: choose the voltages of the interval that starts
+        at the boundary :meth:`end_interval` closed (the watchdog checked at ``now_us``)."""
+        if self._ended is None:
+            raise RuntimeError("begin_interval without end_interval")
+        boundary, self._ended = self._ended, None
         self._start_interval(now_us, boundary)
-        return datagram
 
     def _integrate_odometry(self, v1: float, v2: float, dt: float) -> None:
         """Pose from the measured sprocket speeds: trapezoid in time, midpoint heading."""
@@ -578,4 +627,6 @@ class Firmware:
         self._iv_flags = flags
         self._iv_start_us = boundary
         self._iv_integral = [0.0, 0.0]
+        self._iv_u = u
+        self._iv_cut = False
         self._next_sample_us = boundary + self._period_us

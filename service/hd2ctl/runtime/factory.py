@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hd2ctl.config import ServiceConfig
 from hd2ctl.control.gains import (
     InverseOptimalGains,
     KinematicGains,
@@ -21,6 +22,8 @@ from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.identification.params import EkfParams
 from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
+from hd2ctl.link.monitor import MonitorConfig
+from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.runtime.engine import (
     DEFAULT_SCHEME,
     SCHEMES,
@@ -124,6 +127,38 @@ def build_engine(
             settings.start_ramp_s, min(settings.start_floor_v, settings.u_limit), settings.u_limit
         ),
     )
+
+
+def monitor_config(config: ServiceConfig) -> MonitorConfig:
+    """LOST when the robot's watchdog stops its motors, whatever robot.watchdog is; the loss
+    test's settings from [control] (the monitor's defaults while the loss guard is off)."""
+    watchdog, ctl = config.robot.watchdog, config.control
+    default = MonitorConfig()
+    return MonitorConfig(
+        lost_after_s=watchdog,
+        gap_degraded_s=min(default.gap_degraded_s, watchdog),
+        loss_tolerated=ctl.loss_tolerated if ctl.loss_fault else default.loss_tolerated,
+        loss_fault=ctl.loss_fault or default.loss_fault,
+        loss_evidence=ctl.loss_evidence,
+    )
+
+
+def link_config(config: ServiceConfig, robot: tuple[str, int]) -> LinkConfig:
+    """The link's settings for the robot at ``robot`` (HOST, PORT)."""
+    key = bytes.fromhex(config.robot.key) if config.robot.key else None
+    return LinkConfig(
+        robot=robot,
+        local=("0.0.0.0", config.robot.local_port),
+        key=key,
+        sample_period_s=config.service.period,
+        watchdog_s=config.robot.watchdog,
+        monitor=monitor_config(config),
+    )
+
+
+def build_link(config: ServiceConfig, robot: tuple[str, int]) -> RobotLink:
+    """The link to the robot (or the emulator) at ``robot``: what the service is given."""
+    return RobotLink(link_config(config, robot))
 
 
 def warm_up(geometry: Geometry, T: float, settings: ControllerSettings) -> None:

@@ -18,7 +18,7 @@ import asyncio
 import math
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,10 +121,14 @@ class FixedPeriodLoop:
         coarse_margin: float = 2e-3,
         spin_margin: float = 2e-4,
         late_threshold: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
+        """``clock``: the deadlines' clock (a simulation's virtual one); the stages are
+        always timed on time.perf_counter."""
         if not (math.isfinite(period) and 2e-4 <= period <= 1.0):
             raise ValueError(f"period must be in [0.2 ms, 1 s], got {period}")
         self.period = period
+        self._clock = clock
         self._coarse = coarse_margin
         self._spin = spin_margin
         # a tick is "late" when it starts more than this after its deadline (default T / 10)
@@ -145,7 +149,7 @@ class FixedPeriodLoop:
         self._recent_missed: deque[float] = deque(maxlen=1000)  # times of missed deadlines
 
     def start(self, now: float | None = None) -> None:
-        self._t0 = time.perf_counter() if now is None else now
+        self._t0 = self._clock() if now is None else now
         self._n = 0
 
     def shift(self, delta: float) -> None:
@@ -178,7 +182,28 @@ class FixedPeriodLoop:
             time.sleep(deadline - now - self._spin)
         while time.perf_counter() < deadline:
             pass
-        start = time.perf_counter()
+        self._begin(deadline, time.perf_counter())
+        return self.last_lateness
+
+    @property
+    def next_deadline(self) -> float:
+        """The deadline of the next tick (after the one in progress), on the loop's clock
+        (the loop starts now when it has not started yet)."""
+        if self._t0 == 0.0:
+            self.start()
+        return self._t0 + (self._n + 1) * self.period
+
+    def advance(self) -> float:
+        """Begin the next tick without waiting for it: the caller's clock is at its deadline
+        already (a simulation, runtime/service.py ``ControlService.tick``); its lateness."""
+        if self._t0 == 0.0:
+            self.start()
+        self._n += 1
+        self._begin(self.deadline, self._clock())
+        return self.last_lateness
+
+    def _begin(self, deadline: float, start: float) -> None:
+        """The bookkeeping of a tick that starts at ``start`` for ``deadline``."""
         lateness = start - deadline
         skipped = 0
         if lateness >= self.period:  # missed: skip whole periods, never run them late
@@ -192,9 +217,9 @@ class FixedPeriodLoop:
             self.late_ticks += 1
         self._lateness.add(lateness)
         self.last_lateness = lateness
-        self._tick_start = self._stage_t = start
+        # the stages are timed on the real clock, whatever the deadlines' clock
+        self._tick_start = self._stage_t = time.perf_counter()
         self._current = {}
-        return lateness
 
     def stage(self, name: str) -> None:
         """Mark the end of stage ``name`` (one of STAGES) within the current tick."""
@@ -219,7 +244,7 @@ class FixedPeriodLoop:
 
     def missed_in_last(self, seconds: float) -> int:
         """Missed-deadline events in the last ``seconds`` (for the deadline-storm guard)."""
-        horizon = time.perf_counter() - seconds
+        horizon = self._clock() - seconds
         count = 0
         for t in reversed(self._recent_missed):  # newest first: O(misses in the window)
             if t < horizon:

@@ -25,7 +25,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Protocol
@@ -40,9 +40,9 @@ from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.control.registry import gain_blocks
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
-from hd2ctl.link.monitor import LinkCapture, LinkState, MonitorConfig
+from hd2ctl.link.monitor import LinkCapture, LinkState
+from hd2ctl.link.port import RobotPort
 from hd2ctl.link.protocol import StatusFlags
-from hd2ctl.link.udp import LinkConfig, RobotLink
 from hd2ctl.messages import (
     Estop,
     Event,
@@ -116,10 +116,18 @@ class ControlService:
     def __init__(
         self,
         config: ServiceConfig,
-        robot: tuple[str, int],
+        robot: RobotPort,
+        *,
+        clock: Callable[[], float] | None = None,
     ) -> None:
+        """``robot``: the link to the robot (runtime/factory.py ``build_link``) or a simulated
+        one (robot/simulated.py). ``clock``: one clock for everything, s (a simulation's
+        virtual clock; the service then runs by :meth:`tick`, without its thread); by default
+        time.monotonic for the service's time and time.perf_counter for the deadlines."""
         self.config = config
-        self.robot_address = robot
+        self.link = robot
+        self._mono = clock or time.monotonic
+        self._perf = clock or time.perf_counter
         self._sinks: list[TickSink] = []
         self.T = config.service.period
         self.geometry = Geometry(config.robot.r, config.robot.R)
@@ -139,21 +147,10 @@ class ControlService:
             self.T, ReferenceLimits(r.v_max, r.omega_max, r.a_max, r.alpha_max)
         )
         self.machine = StateMachine()
-        self.loop = FixedPeriodLoop(self.T)
+        self.loop = FixedPeriodLoop(self.T, clock=self._perf)
         self.phase = PhaseLock(self.T) if config.service.phase_lock else None
         # the link stamps arrivals with time.monotonic, the loop runs on time.perf_counter
-        self._clock_offset = time.perf_counter() - time.monotonic()
-        key = bytes.fromhex(config.robot.key) if config.robot.key else None
-        self.link = RobotLink(
-            LinkConfig(
-                robot=robot,
-                local=("0.0.0.0", config.robot.local_port),
-                key=key,
-                sample_period_s=self.T,
-                watchdog_s=config.robot.watchdog,
-                monitor=_monitor_config(config),
-            )
-        )
+        self._clock_offset = self._perf() - self._mono()
         self.counters = _Counters()
         self._resets_seen = 0  # identifier neuron resets counted so far
         self._reset_times: deque[float] = deque(maxlen=10_000)
@@ -164,9 +161,9 @@ class ControlService:
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
-        self._t0 = time.monotonic()
+        self._t0 = self._mono()
         # the Unix time of service time 0, ns: recordings stamp ticks and events with it
-        self.t0_unix_ns = time.time_ns() - round((time.monotonic() - self._t0) * 1e9)
+        self.t0_unix_ns = time.time_ns() - round((self._mono() - self._t0) * 1e9)
         self._error: BaseException | None = None
         # snapshots, replaced (never mutated) by the loop thread
         self._link_capture: LinkCapture | None = None
@@ -180,6 +177,7 @@ class ControlService:
         # the last 500 events, oldest first: a tuple the loop thread replaces, never mutates
         self.events: tuple[Event, ...] = ()
         self._event_seq = 0
+        self._next_snapshot = 0.0
         self._status = self._publish_status()
 
     # --- life cycle (any thread) ------------------------------------------------------------
@@ -241,7 +239,11 @@ class ControlService:
         return self._reference_snapshot
 
     def now(self) -> float:
-        return time.monotonic() - self._t0
+        return self._mono() - self._t0
+
+    @property
+    def robot_address(self) -> tuple[str, int] | None:
+        return self.link.robot_address
 
     # --- the control thread -----------------------------------------------------------------
     def _thread_main(self) -> None:
@@ -265,17 +267,43 @@ class ControlService:
             log.exception("control thread failed")
             self._ready.set()
 
-    async def _run(self) -> None:
+    async def open(self) -> None:
+        """Compile the kernels (warm_up) and open the link: before the first tick."""
         warm_up(self.geometry, self.T, self.settings)
         await self.link.start()
         self.local_address = self.link.local_address
+        robot = self.robot_address or ("?", 0)
         log.info(
             "link bound to %s:%d, robot at %s:%d, period %.1f ms",
             *self.local_address,
-            *self.robot_address,
+            *robot,
             self.T * 1e3,
         )
         self._publish_status()
+
+    def tick(self) -> None:
+        """One tick now, without waiting for its deadline: the caller's clock (the one given
+        to the constructor) is at :attr:`next_tick_at` (a simulation drives the service this
+        way, tests/sim.py); the thread's loop does the same after waiting."""
+        self.loop.advance()
+        self._tick()
+        self._after_tick()
+
+    @property
+    def next_tick_at(self) -> float:
+        """When the next tick is due, on the constructor's clock (the deadlines move with
+        the phase lock)."""
+        return self.loop.next_deadline
+
+    def _after_tick(self) -> None:
+        now = self._mono()
+        if now >= self._next_snapshot:  # ~10 Hz: link and status snapshots
+            self._link_capture = self.link.monitor.capture(now)  # no percentiles
+            self._publish_status()
+            self._next_snapshot = now + 0.1
+
+    async def _run(self) -> None:
+        await self.open()
         # Everything alive now (modules, numba dispatchers, numpy, the engine) lives as long
         # as the process: frozen out of the collector's reach, a full collection no longer
         # walks it. Unfrozen, a gen-2 collection took 60-100 ms on the 2-core VM, in whichever
@@ -285,16 +313,11 @@ class ControlService:
         gc.freeze()
         self._ready.set()
         self.loop.start()
-        next_snapshot = 0.0
         try:
             while not self._stop.is_set():
                 await self.loop.wait()
                 self._tick()
-                now = time.monotonic()
-                if now >= next_snapshot:  # ~10 Hz: link and status snapshots
-                    self._link_capture = self.link.monitor.capture(now)  # no percentiles
-                    self._publish_status()
-                    next_snapshot = now + 0.1
+                self._after_tick()
         finally:
             await self._shutdown()
 
@@ -665,20 +688,6 @@ def wire_vector(values: Any) -> tuple[float, ...]:
     """A vector for a frame: floats rounded to 9 decimals (a non-finite one stays so, and is
     null on the wire: the NaN rule, messages/wire.py)."""
     return tuple([round(v, 9) for v in np.asarray(values, dtype=np.float64).tolist()])
-
-
-def _monitor_config(config: ServiceConfig) -> MonitorConfig:
-    """LOST when the robot's watchdog stops its motors, whatever robot.watchdog is; the loss
-    test's settings from [control] (the monitor's defaults while the loss guard is off)."""
-    watchdog, ctl = config.robot.watchdog, config.control
-    default = MonitorConfig()
-    return MonitorConfig(
-        lost_after_s=watchdog,
-        gap_degraded_s=min(default.gap_degraded_s, watchdog),
-        loss_tolerated=ctl.loss_tolerated if ctl.loss_fault else default.loss_tolerated,
-        loss_fault=ctl.loss_fault or default.loss_fault,
-        loss_evidence=ctl.loss_evidence,
-    )
 
 
 def _fmt(addr: tuple[str, int] | None) -> str | None:

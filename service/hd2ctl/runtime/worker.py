@@ -47,6 +47,7 @@ from hd2ctl.messages import (
     encode,
 )
 from hd2ctl.messages.wire import DecodeError, union_decoder
+from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
 from hd2ctl.runtime.recording import RecordingFeed
 from hd2ctl.runtime.service import ControlService, Outcome
@@ -217,7 +218,7 @@ def run_worker(
     gone (``api_pid`` is no longer this process's parent)."""
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
-    service = ControlService(config, robot)
+    service = ControlService(config, build_link(config, robot))
     feed = None
     if config.service.record:
         feed = RecordingFeed(
