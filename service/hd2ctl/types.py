@@ -20,6 +20,7 @@ the robot only through :class:`RobotIO` and :class:`Measurement`.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Final, Protocol, runtime_checkable
 
@@ -161,4 +162,9 @@ class Controller(Protocol):
 
     def reset(self, u_last: FloatArray | None = None) -> None:
         """Forget internal state; ``u_last`` lets a switch-in start where the last one ended."""
+        ...
+
+    def set_gains(self, gains: Mapping[str, object]) -> None:
+        """Take the gains blocks it is tuned by from ``gains`` (block name -> validated gains
+        dataclass; control/registry.py names each controller's blocks)."""
         ...

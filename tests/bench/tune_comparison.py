@@ -38,7 +38,6 @@ import math
 import statistics
 import sys
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -72,9 +71,8 @@ Gains = dict[str, float]
 def settings_for(regime: str, controller: str, gains: Gains, st_best: Gains) -> ControllerSettings:
     s = TUNED_BY_REGIME[regime]
     if controller == "inverse_optimal":
-        io = s.inverse_optimal
-        return replace(
-            s,
+        io = s.block("inverse_optimal", InverseOptimalGains)
+        return s.with_gains(
             inverse_optimal=InverseOptimalGains(
                 P_v=gains["P_v"] * np.eye(2),
                 R_v=io.R_v,
@@ -84,11 +82,14 @@ def settings_for(regime: str, controller: str, gains: Gains, st_best: Gains) -> 
             ),
         )
     if controller == "super_twisting":
-        return replace(s, super_twisting=SuperTwistingGains(k1=gains["k1"], k2=gains["k2"]))
+        return s.with_gains(super_twisting=SuperTwistingGains(k1=gains["k1"], k2=gains["k2"]))
     a, b = gains["a"], gains["b"]
-    return replace(
-        s,
-        super_twisting=SuperTwistingGains(**st_best) if st_best else s.super_twisting,
+    return s.with_gains(
+        super_twisting=(
+            SuperTwistingGains(**st_best)
+            if st_best
+            else s.block("super_twisting", SuperTwistingGains)
+        ),
         super_twisting_kinematic=SuperTwistingKinematicGains(
             k1_v=0.1 * a,
             k2_v=0.1 * b,

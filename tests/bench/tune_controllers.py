@@ -73,16 +73,14 @@ def settings_for(controller: str, gains: Gains) -> ControllerSettings:
     s = TUNED
     kin = {k: gains[k] for k in ("k_x", "k_y", "k_theta") if k in gains}
     if kin:
-        s = replace(s, kinematic=replace(s.kinematic, **kin))
+        s = s.with_gains(kinematic=replace(s.kinematic, **kin))
     if controller == "super_twisting" and ("k1" in gains or "k2" in gains):
-        st = SuperTwistingGains(
-            k1=gains.get("k1", s.super_twisting.k1), k2=gains.get("k2", s.super_twisting.k2)
-        )
-        s = replace(s, super_twisting=st)
+        old = s.block("super_twisting", SuperTwistingGains)
+        st = SuperTwistingGains(k1=gains.get("k1", old.k1), k2=gains.get("k2", old.k2))
+        s = s.with_gains(super_twisting=st)
     if controller == "inverse_optimal" and ("P_v" in gains or "P_i" in gains):
-        io = s.inverse_optimal
-        s = replace(
-            s,
+        io = s.block("inverse_optimal", InverseOptimalGains)
+        s = s.with_gains(
             inverse_optimal=InverseOptimalGains(
                 P_v=gains["P_v"] * np.eye(2) if "P_v" in gains else io.P_v,
                 R_v=np.eye(2),

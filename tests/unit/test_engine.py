@@ -110,7 +110,10 @@ def test_engine_switch_inverse_optimal_to_super_twisting_is_bumpless() -> None:
 
     # a super-twisting controller switched in cold would start elsewhere: the test can fail
     cold = SuperTwistingController(
-        GEOMETRY, T, kinematic=TUNED.kinematic, gains=TUNED.super_twisting
+        GEOMETRY,
+        T,
+        kinematic=TUNED.kinematic,
+        gains=TUNED.block("super_twisting", SuperTwistingGains),
     )
     meas = Measurement(1500 * T, plant.x, plant.u_applied, seq=1500)
     rr.set_velocity(*SIMULATION_PROFILE(1500 * T))
@@ -355,7 +358,7 @@ def test_engine_closed_loop_commands_are_finite_and_within_the_limit(
     u_limit: float,
 ) -> None:
     """Random references within the robot's reach and random gains within their bounds."""
-    s = ControllerSettings(
+    s = ControllerSettings.of(
         kinematic=KinematicGains(*kin),
         inverse_optimal=InverseOptimalGains(P_v=p[0], P_i=p[1], R_v=p[2], R_i=p[2]),
         super_twisting=SuperTwistingGains(*k),

@@ -16,6 +16,7 @@ Both f and g come from the RHONN (g from its fixed weights), never from the plan
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Protocol
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy.typing as npt
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains
 from hd2ctl.control.kinematic import KinematicTracker
 from hd2ctl.control.reference import unicycle_step
+from hd2ctl.control.registry import BuildContext, block_of
 from hd2ctl.identification.rhonn import IdentifiedModel
 from hd2ctl.types import (
     CURRENTS,
@@ -114,6 +116,11 @@ class InverseOptimalController:
     def reset(self, u_last: FloatArray | None = None) -> None:
         """Stateless across ticks (no integrator): switching in is bumpless by design."""
 
+    def set_gains(self, gains: Mapping[str, object]) -> None:
+        """The kinematic tracker's and the law's gains, from their blocks."""
+        self.tracker.gains = block_of(gains, "kinematic", KinematicGains)
+        self.gains = block_of(gains, "inverse_optimal", InverseOptimalGains)
+
     def update(self, measurement: Measurement, reference: Reference) -> Command:
         gains = self.gains
         m = self._model.model()  # identified at x(k - l)
@@ -140,3 +147,15 @@ class InverseOptimalController:
         u, sat = saturate(u, self.u_limit)
         self.chi2_ref, self.chi3_ref = chi2_ref, i_ref
         return Command(u, saturated=sat)
+
+
+def build(context: BuildContext) -> InverseOptimalController:
+    """The registry's builder (control/registry.py)."""
+    return InverseOptimalController(
+        context.geometry,
+        context.T,
+        context.model,
+        kinematic=context.block("kinematic", KinematicGains),
+        gains=context.block("inverse_optimal", InverseOptimalGains),
+        u_limit=context.u_limit,
+    )

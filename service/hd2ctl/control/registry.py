@@ -14,10 +14,10 @@ gains, never loads the numerics.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Final
+from typing import Any, Final, Protocol, TypeVar
 
 from hd2ctl.control.gains import (
     InverseOptimalGains,
@@ -30,10 +30,55 @@ from hd2ctl.identification.params import EkfParams
 __all__ = [
     "CONTROLLERS",
     "SHARED_BLOCKS",
+    "BuildContext",
     "ControllerEntry",
+    "TunableController",
+    "block_of",
     "controller_names",
+    "default_gains",
     "gain_blocks",
 ]
+
+G = TypeVar("G")
+
+
+@dataclass(frozen=True, slots=True)
+class BuildContext:
+    """What a controller is built from: the robot's geometry and the sample time (nothing
+    else of the robot), the identified model (for the model-based ones), the voltage limit,
+    and every gains block by name (the registry's, defaults filled in)."""
+
+    geometry: Any  # hd2ctl.types.Geometry
+    T: float
+    model: Any  # control/inverse_optimal.py ModelSource: the identifier at the tick's state
+    u_limit: float
+    gains: Mapping[str, object]
+
+    def block(self, name: str, kind: type[G]) -> G:
+        return block_of(self.gains, name, kind)
+
+
+class TunableController(Protocol):
+    """A registered controller: hd2ctl.types.Controller, carrying its gains."""
+
+    name: str
+
+    def update(self, measurement: Any, reference: Any) -> Any: ...
+
+    def reset(self, u_last: Any = None) -> None: ...
+
+    def set_gains(self, gains: Mapping[str, object]) -> None:
+        """Take the blocks it is built with (its entry's ``blocks``) from ``gains``; each is
+        already a validated gains dataclass (a TypeError names a wrong one)."""
+        ...
+
+
+def block_of(gains: Mapping[str, object], name: str, kind: type[G]) -> G:
+    """``gains[name]``, checked to be a ``kind``."""
+    value = gains[name]
+    if not isinstance(value, kind):
+        raise TypeError(f"gains block {name!r} must be a {kind.__name__}, got {value!r}")
+    return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,9 +100,14 @@ class ControllerEntry:
     builder: str
     doc: str = ""
 
-    def load_builder(self) -> object:
+    def build(self, context: BuildContext) -> TunableController:
+        """The controller, built by its module's builder (imported now, not at the
+        registry's import)."""
         module, _, attribute = self.builder.partition(":")
-        return getattr(importlib.import_module(module), attribute)
+        builder: Callable[[BuildContext], TunableController] = getattr(
+            importlib.import_module(module), attribute
+        )
+        return builder(context)
 
 
 #: Blocks every controller shares: the kinematic tracker's gains and the identifier's EKF.
@@ -105,3 +155,8 @@ def controller_names() -> tuple[str, ...]:
 def gain_blocks() -> dict[str, type]:
     """Every gains block by name: the shared ones, then each controller's own."""
     return {**SHARED_BLOCKS, **{name: e.gains for name, e in CONTROLLERS.items()}}
+
+
+def default_gains() -> dict[str, object]:
+    """Every gains block with its defaults (the gains dataclasses')."""
+    return {name: cls() for name, cls in gain_blocks().items()}

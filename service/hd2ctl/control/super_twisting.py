@@ -12,11 +12,14 @@ in the direction that would push a saturated command further (conditional integr
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from hd2ctl.control.gains import KinematicGains, SuperTwistingGains
 from hd2ctl.control.inverse_optimal import saturate
 from hd2ctl.control.kinematic import KinematicTracker
+from hd2ctl.control.registry import BuildContext, block_of
 from hd2ctl.types import SPEEDS, Command, FloatArray, Geometry, Measurement, Reference
 
 
@@ -45,6 +48,11 @@ class SuperTwistingController:
         self.nu = np.zeros(2)
         self._switch_in = None if u_last is None else np.asarray(u_last, dtype=np.float64)
 
+    def set_gains(self, gains: Mapping[str, object]) -> None:
+        """The kinematic tracker's and the law's gains, from their blocks."""
+        self.tracker.gains = block_of(gains, "kinematic", KinematicGains)
+        self.gains = block_of(gains, "super_twisting", SuperTwistingGains)
+
     def update(self, measurement: Measurement, reference: Reference) -> Command:
         k1, k2 = self.gains.k1, self.gains.k2
         chi2_ref = self.tracker.sprocket_reference(measurement.x, reference)
@@ -62,3 +70,14 @@ class SuperTwistingController:
         self.nu = np.clip(self.nu + np.where(pushing, 0.0, step), -self.u_limit, self.u_limit)
         self.chi2_ref = chi2_ref
         return Command(u, saturated=sat)
+
+
+def build(context: BuildContext) -> SuperTwistingController:
+    """The registry's builder (control/registry.py)."""
+    return SuperTwistingController(
+        context.geometry,
+        context.T,
+        kinematic=context.block("kinematic", KinematicGains),
+        gains=context.block("super_twisting", SuperTwistingGains),
+        u_limit=context.u_limit,
+    )

@@ -25,11 +25,13 @@ that controller it uses no model at all, only the geometry (r, R) and T.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
 from hd2ctl.control.gains import KinematicGains, SuperTwistingGains, SuperTwistingKinematicGains
 from hd2ctl.control.kinematic import KinematicTracker, pose_error
+from hd2ctl.control.registry import BuildContext, block_of
 from hd2ctl.control.super_twisting import SuperTwistingController
 from hd2ctl.types import Command, FloatArray, Geometry, Measurement, Reference
 
@@ -98,7 +100,23 @@ class SuperTwistingKinematicController:
         self.outer.reset()
         self.inner.reset(u_last)
 
+    def set_gains(self, gains: Mapping[str, object]) -> None:
+        """The speed loops' super-twisting gains and the kinematic law's, from their blocks."""
+        self.inner.gains = block_of(gains, "super_twisting", SuperTwistingGains)
+        self.gains = block_of(gains, "super_twisting_kinematic", SuperTwistingKinematicGains)
+
     def update(self, measurement: Measurement, reference: Reference) -> Command:
         command = self.inner.update(measurement, reference)
         self.chi2_ref = self.inner.chi2_ref
         return command
+
+
+def build(context: BuildContext) -> SuperTwistingKinematicController:
+    """The registry's builder (control/registry.py)."""
+    return SuperTwistingKinematicController(
+        context.geometry,
+        context.T,
+        gains=context.block("super_twisting_kinematic", SuperTwistingKinematicGains),
+        inner=context.block("super_twisting", SuperTwistingGains),
+        u_limit=context.u_limit,
+    )

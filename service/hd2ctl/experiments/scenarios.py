@@ -24,7 +24,7 @@ from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 # each controller's own gains tuned on their own, on the tuning seeds; one kinematic set
 # serves the inverse optimal and the super-twisting controllers. TUNED is the noise-free
 # regime's (T = 1 ms) and the service's defaults; TUNED_REALTIME the real-time regime's.
-TUNED = ControllerSettings(
+TUNED = ControllerSettings.of(
     kinematic=KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0),
     inverse_optimal=InverseOptimalGains(
         P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
@@ -34,8 +34,7 @@ TUNED = ControllerSettings(
         k1_v=0.1, k2_v=0.1, k1_w=0.5, k2_w=0.5, k_lat=10.0
     ),
 )
-TUNED_REALTIME = replace(
-    TUNED,
+TUNED_REALTIME = TUNED.with_gains(
     inverse_optimal=InverseOptimalGains(
         P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e3 * np.eye(2), R_i=np.eye(2)
     ),

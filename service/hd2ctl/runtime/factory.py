@@ -6,20 +6,23 @@ sample time T, nothing else. The service and the offline experiments both build 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import Any, TypeVar
 
 import numpy as np
 
 from hd2ctl.config import ServiceConfig
-from hd2ctl.control.gains import (
-    InverseOptimalGains,
-    KinematicGains,
-    SuperTwistingGains,
-    SuperTwistingKinematicGains,
+from hd2ctl.control.gains import KinematicGains
+from hd2ctl.control.inverse_optimal import ModelSource
+from hd2ctl.control.registry import (
+    CONTROLLERS,
+    BuildContext,
+    block_of,
+    default_gains,
+    gain_blocks,
 )
-from hd2ctl.control.inverse_optimal import InverseOptimalController, ModelSource
-from hd2ctl.control.super_twisting import SuperTwistingController
-from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.identification.params import EkfParams
 from hd2ctl.identification.rhonn import LEARNED_INPUT_GAINS, RhonnIdentifier, default_structure
 from hd2ctl.link.monitor import MonitorConfig
@@ -34,18 +37,16 @@ from hd2ctl.runtime.engine import (
 )
 from hd2ctl.types import Controller, Geometry
 
+G = TypeVar("G")
+
 
 @dataclass(frozen=True, slots=True)
 class ControllerSettings:
-    """Everything the laptop side is configured with (no plant parameter in here)."""
+    """Everything the laptop side is configured with (no plant parameter in here): every
+    gains block of the registry by name (control/registry.py; a block not given takes its
+    defaults), the voltage limit, the RHONN delay, the delay scheme and the start phase."""
 
-    kinematic: KinematicGains = field(default_factory=KinematicGains)
-    inverse_optimal: InverseOptimalGains = field(default_factory=InverseOptimalGains)
-    super_twisting: SuperTwistingGains = field(default_factory=SuperTwistingGains)
-    super_twisting_kinematic: SuperTwistingKinematicGains = field(
-        default_factory=SuperTwistingKinematicGains
-    )
-    ekf: EkfParams = field(default_factory=EkfParams)
+    gains: Mapping[str, object] = field(default_factory=default_gains)
     u_limit: float = 24.0
     identifier_delay: int = 0
     scheme: str = DEFAULT_SCHEME.value  # how a tick meets the link's delay (engine docstring)
@@ -55,36 +56,50 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {', '.join(SCHEMES)}, got {self.scheme!r}")
+        blocks = gain_blocks()
+        unknown = sorted(set(self.gains) - set(blocks))
+        if unknown:
+            raise ValueError(f"unknown gains blocks {', '.join(unknown)}")
+        merged = {**default_gains(), **self.gains}
+        for name in merged:
+            block_of(merged, name, blocks[name])  # TypeError for a wrong dataclass
+        object.__setattr__(self, "gains", MappingProxyType(merged))
+
+    @classmethod
+    def of(cls, **values: Any) -> ControllerSettings:
+        """Settings from keywords: gains blocks by name (``kinematic=KinematicGains(...)``)
+        and the options (``u_limit=12.0``)."""
+        blocks = gain_blocks()
+        gains = {k: v for k, v in values.items() if k in blocks}
+        options = {k: v for k, v in values.items() if k not in blocks}
+        return cls(gains=gains, **options)
+
+    def with_gains(self, **blocks: object) -> ControllerSettings:
+        """A copy with these blocks replaced."""
+        return replace(self, gains={**self.gains, **blocks})
+
+    def block(self, name: str, kind: type[G]) -> G:
+        """One gains block, checked to be a ``kind``."""
+        return block_of(self.gains, name, kind)
+
+    @property
+    def kinematic(self) -> KinematicGains:
+        """The kinematic tracker's gains (shared by the controllers that use the tracker)."""
+        return self.block("kinematic", KinematicGains)
+
+    @property
+    def ekf(self) -> EkfParams:
+        """The identifier's training parameters (shared)."""
+        return self.block("ekf", EkfParams)
 
 
 def build_controllers(
     geometry: Geometry, T: float, settings: ControllerSettings, model: ModelSource
 ) -> dict[str, Controller]:
-    """The controllers with the settings; only geometry and T describe the robot."""
-    return {
-        "inverse_optimal": InverseOptimalController(
-            geometry,
-            T,
-            model,
-            kinematic=settings.kinematic,
-            gains=settings.inverse_optimal,
-            u_limit=settings.u_limit,
-        ),
-        "super_twisting": SuperTwistingController(
-            geometry,
-            T,
-            kinematic=settings.kinematic,
-            gains=settings.super_twisting,
-            u_limit=settings.u_limit,
-        ),
-        "super_twisting_kinematic": SuperTwistingKinematicController(
-            geometry,
-            T,
-            gains=settings.super_twisting_kinematic,
-            inner=settings.super_twisting,
-            u_limit=settings.u_limit,
-        ),
-    }
+    """Every registered controller with the settings; only geometry and T describe the
+    robot."""
+    context = BuildContext(geometry, T, model, settings.u_limit, settings.gains)
+    return {name: entry.build(context) for name, entry in CONTROLLERS.items()}
 
 
 def build_identifier(

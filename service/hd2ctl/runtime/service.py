@@ -35,11 +35,8 @@ import numpy as np
 
 from hd2ctl.bounds import block_values, from_block
 from hd2ctl.config import ServiceConfig
-from hd2ctl.control.inverse_optimal import InverseOptimalController
 from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.control.registry import gain_blocks
-from hd2ctl.control.super_twisting import SuperTwistingController
-from hd2ctl.control.super_twisting_kinematic import SuperTwistingKinematicController
 from hd2ctl.link.monitor import LinkCapture, LinkState
 from hd2ctl.link.port import RobotPort
 from hd2ctl.link.protocol import StatusFlags
@@ -99,14 +96,8 @@ class _Counters:
 
 
 def gains_state(settings: ControllerSettings, engine: ControlEngine) -> GainsState:
-    """The gains in force (what GET /api/gains returns)."""
-    blocks = {
-        "kinematic": block_values(settings.kinematic),
-        "inverse_optimal": block_values(settings.inverse_optimal),
-        "super_twisting": block_values(settings.super_twisting),
-        "super_twisting_kinematic": block_values(settings.super_twisting_kinematic),
-        "ekf": block_values(settings.ekf),
-    }
+    """The gains in force (what GET /api/gains returns): every block of the registry."""
+    blocks = {name: block_values(value) for name, value in settings.gains.items()}
     return GainsState(engine.active, engine.identifier.delay, blocks)
 
 
@@ -134,7 +125,7 @@ class ControlService:
         ctl = config.control
         g = config.gains
         self.settings = ControllerSettings(
-            **{name: g.block(name).to_gains() for name in gain_blocks()},
+            gains={name: g.block(name).to_gains() for name in gain_blocks()},
             u_limit=ctl.u_limit,
             identifier_delay=g.delay,
             scheme=ctl.scheme,
@@ -568,14 +559,9 @@ class ControlService:
             raise ValueError(f"unknown gains blocks {', '.join(unknown)}")
         # every block validated (GainError: 422) before anything changes
         given = {name: from_block(blocks[name], values) for name, values in g.blocks.items()}
-        self.settings = s = dataclasses.replace(self.settings, **given)
+        self.settings = s = self.settings.with_gains(**given)
         for c in self.engine.controllers.values():
-            if isinstance(c, InverseOptimalController):
-                c.tracker.gains, c.gains = s.kinematic, s.inverse_optimal
-            elif isinstance(c, SuperTwistingKinematicController):
-                c.gains, c.inner.gains = s.super_twisting_kinematic, s.super_twisting
-            elif isinstance(c, SuperTwistingController):
-                c.tracker.gains, c.gains = s.kinematic, s.super_twisting
+            c.set_gains(s.gains)  # each takes the blocks it is built with (the registry's)
         if "ekf" in given:
             self.engine.set_ekf_params(s.ekf)
         if g.delay is not None:
