@@ -1,10 +1,11 @@
 """The supervisor: the state machine (runtime/safety.py) and the guards of the control service
-(runtime/service.py: the per-tick safety checks, e-stop, the start refusal), in process.
+(runtime/supervisor.py: each guard a reason or None, the per-tick check, the start refusal;
+runtime/requests.py: e-stop and the run actions), in process.
 
 The service is built as `hd2ctl serve` builds it (ControlService with the default
 configuration) but its thread is not started: each test sets the state the guard looks at
 (the link monitor's own loss tests, the identifier's reset counters, the loop's missed
-deadlines) and runs one safety check, as a tick does.
+deadlines) and runs one check of the supervisor, applying its fault as a tick does.
 """
 
 from __future__ import annotations
@@ -16,10 +17,19 @@ import pytest
 
 from hd2ctl.config import ServiceConfig
 from hd2ctl.link.monitor import LinkState
+from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.messages import RunAction, Status
 from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.safety import State, StateMachine, TransitionRefusedError
 from hd2ctl.runtime.service import ControlService
+from hd2ctl.runtime.supervisor import (
+    Fault,
+    heavy_loss,
+    identifier_diverging,
+    link_lost,
+    miss_storm,
+    robot_watchdog_tripped,
+)
 
 # --- the state machine -----------------------------------------------------------------------
 
@@ -112,6 +122,21 @@ def _running(**control: object) -> ControlService:
     return svc
 
 
+def _guard(svc: ControlService, t: float, *, fresh: bool) -> None:
+    """The supervisor's check of one tick, its fault applied (what ControlService._tick does)."""
+    fault = svc.supervisor.check(
+        t,
+        machine=svc.machine,
+        monitor=svc.link.monitor,
+        status=svc.link.status,
+        fresh=fresh,
+        identifier_resets=sum(svc.engine.identifier.counters.resets),
+        loop=svc.loop,
+    )
+    if fault is not None:
+        svc._fault(fault, t)
+
+
 def _fault_reasons(svc: ControlService) -> list[str]:
     return [e.detail["reason"] for e in svc.events if e.detail.get("to") == "FAULT"]
 
@@ -119,17 +144,17 @@ def _fault_reasons(svc: ControlService) -> list[str]:
 def test_a_lost_link_faults_a_running_robot() -> None:
     svc = _running()
     assert svc.link.monitor.state.name == "LOST"  # no telemetry yet
-    svc._safety_checks(1.0, fresh=False)
+    _guard(svc, 1.0, fresh=False)
     assert svc.machine.state is State.FAULT
     assert _fault_reasons(svc) == ["link LOST: no valid telemetry within the monitor's timeout"]
 
 
 def test_a_lost_link_is_ignored_when_the_guard_is_off_and_when_not_running() -> None:
     svc = _running(fault_on_link_lost=False)
-    svc._safety_checks(1.0, fresh=False)
+    _guard(svc, 1.0, fresh=False)
     assert svc.machine.state is State.RUNNING and not svc.events
     idle = _service(ServiceConfig())
-    idle._safety_checks(1.0, fresh=False)
+    _guard(idle, 1.0, fresh=False)
     assert idle.machine.state is State.IDLE and not idle.events
 
 
@@ -141,7 +166,7 @@ def test_heavy_loss_in_either_direction_faults_with_the_sequential_test_figures(
     test = getattr(svc.link.monitor, f"{direction}_loss_test")
     while not test.decided:
         test.update(lost=1, received=1)  # 50 % loss
-    svc._safety_checks(1.0, fresh=True)
+    _guard(svc, 1.0, fresh=True)
     (reason,) = _fault_reasons(svc)
     which = "downlink (telemetry)" if direction == "down" else "uplink (commands)"
     ctl = svc.config.control
@@ -163,13 +188,13 @@ def test_heavy_loss_refuses_a_start_and_the_guard_off_allows_it() -> None:
     assert mon.state is not LinkState.LOST
     while not mon.down_loss_test.decided:
         mon.down_loss_test.update(lost=1, received=1)
-    assert svc._heavy_loss() is not None
+    assert heavy_loss(svc.link.monitor, svc.config.control) is not None
     with pytest.raises(TransitionRefusedError, match="start refused: link loss"):
-        svc._apply(RunAction("start"), 1.2)
+        svc.requests.apply(RunAction("start"), 1.2)
     off = _service(ServiceConfig.model_validate({"control": {"loss_fault": 0.0}}))
     while not off.link.monitor.down_loss_test.decided:
         off.link.monitor.down_loss_test.update(lost=1, received=1)
-    assert off._heavy_loss() is None
+    assert heavy_loss(off.link.monitor, off.config.control) is None
 
 
 def test_an_identifier_resetting_its_neurons_over_and_over_is_a_numeric_fault() -> None:
@@ -177,28 +202,29 @@ def test_an_identifier_resetting_its_neurons_over_and_over_is_a_numeric_fault() 
     limit = svc.config.control.divergence_resets
     counters = svc.engine.identifier.counters
     counters.resets[3] += limit - 1
-    svc._safety_checks(1.0, fresh=True)
+    _guard(svc, 1.0, fresh=True)
     assert svc.machine.state is State.RUNNING  # one short of the limit
     counters.resets[5] += 1
-    svc._safety_checks(1.1, fresh=True)
+    _guard(svc, 1.1, fresh=True)
     assert svc.machine.state is State.FAULT and svc.counters.faults == 1
     assert _fault_reasons(svc) == [
         f"numeric fault: identifier diverging ({limit} neuron resets in "
         f"{svc.config.control.storm_window:g} s)"
     ]
     # the window starts afresh: the resets that faulted it are not counted again
-    assert svc._count_identifier_resets(1.2, svc.config.control.storm_window) == 0
+    assert svc.supervisor.count_resets(1.2, sum(counters.resets)) == 0
 
 
 def test_neuron_resets_older_than_the_window_do_not_count() -> None:
     svc = _running(fault_on_link_lost=False)
     window = svc.config.control.storm_window
     svc.engine.identifier.counters.resets[3] += svc.config.control.divergence_resets - 1
-    svc._safety_checks(0.0, fresh=True)
+    _guard(svc, 0.0, fresh=True)
     svc.engine.identifier.counters.resets[3] += 1
-    svc._safety_checks(window + 0.01, fresh=True)  # the first ones left the window
+    _guard(svc, window + 0.01, fresh=True)  # the first ones left the window
     assert svc.machine.state is State.RUNNING
-    assert svc._count_identifier_resets(window + 0.02, window) == 1
+    total = sum(svc.engine.identifier.counters.resets)
+    assert svc.supervisor.count_resets(window + 0.02, total) == 1
 
 
 def test_a_deadline_miss_storm_faults() -> None:
@@ -206,10 +232,10 @@ def test_a_deadline_miss_storm_faults() -> None:
     n = svc.config.control.storm_misses
     now = time.perf_counter()
     svc.loop._recent_missed.extend([now] * (n - 1))
-    svc._safety_checks(1.0, fresh=True)
+    _guard(svc, 1.0, fresh=True)
     assert svc.machine.state is State.RUNNING
     svc.loop._recent_missed.append(now)
-    svc._safety_checks(1.0, fresh=True)
+    _guard(svc, 1.0, fresh=True)
     assert _fault_reasons(svc) == [
         f"deadline-miss storm: {n} missed in {svc.config.control.storm_window:g} s"
     ]
@@ -217,7 +243,7 @@ def test_a_deadline_miss_storm_faults() -> None:
 
 def test_estop_is_taken_in_any_state_and_sets_the_link_latch() -> None:
     svc = _running()
-    svc._apply_estop("button", 2.0)
+    svc.requests.estop("button", 2.0)
     assert svc.machine.state is State.STOPPED_BY_ESTOP and svc.link._estop
     (ev,) = svc.events
     assert (ev.t, ev.kind, ev.detail) == (
@@ -225,7 +251,7 @@ def test_estop_is_taken_in_any_state_and_sets_the_link_latch() -> None:
         "state",
         {"from": State.RUNNING, "to": State.STOPPED_BY_ESTOP, "reason": "button"},
     )
-    svc._apply_estop("again", 3.0)
+    svc.requests.estop("again", 3.0)
     assert len(svc.events) == 1  # latched: no second transition
 
 
@@ -273,8 +299,8 @@ def _link_ok(svc: ControlService, now: float = 100.0) -> None:
 def test_a_fault_is_one_state_event_and_one_warning(caplog: pytest.LogCaptureFixture) -> None:
     svc = _running()
     with caplog.at_level("WARNING", logger="hd2ctl.runtime.service"):
-        svc._fault("numeric fault: x", 2.5)
-        svc._fault("numeric fault: y", 2.6)  # latched: nothing more
+        svc._fault(Fault("numeric fault: x"), 2.5)
+        svc._fault(Fault("numeric fault: y"), 2.6)  # latched: nothing more
     (ev,) = svc.events
     assert (ev.t, ev.kind, ev.detail) == (
         2.5,
@@ -288,7 +314,7 @@ def test_a_fault_is_one_state_event_and_one_warning(caplog: pytest.LogCaptureFix
 def test_estop_is_logged_with_its_reason_and_time(caplog: pytest.LogCaptureFixture) -> None:
     svc = _running()
     with caplog.at_level("WARNING", logger="hd2ctl.runtime.service"):
-        svc._apply_estop("button", 2.0)
+        svc.requests.estop("button", 2.0)
     assert [r.getMessage() for r in caplog.records] == ["E-STOP: button"]
     assert (svc.machine.history[-1].t, svc.machine.reason) == (2.0, "button")
 
@@ -297,11 +323,11 @@ def test_start_needs_a_link_that_is_not_lost_and_a_sample() -> None:
     svc = _service(ServiceConfig())
     svc.counters.samples = 5  # samples, but the monitor still LOST
     with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
-        svc._apply(RunAction("start"), 0.0)
+        svc.requests.apply(RunAction("start"), 0.0)
     _link_ok(svc)
     svc.counters.samples = 0  # the monitor OK, but no sample taken in yet
     with pytest.raises(TransitionRefusedError, match="link to the robot is not OK"):
-        svc._apply(RunAction("start"), 0.0)
+        svc.requests.apply(RunAction("start"), 0.0)
     assert not svc.events
 
 
@@ -309,17 +335,17 @@ def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() ->
     svc = _service(ServiceConfig())
     _link_ok(svc)
     svc.reference.robot.reset(5.0, 6.0, 1.0)  # left elsewhere by a previous run
-    status = svc._apply(RunAction("start"), 1.0)
+    status = svc.requests.apply(RunAction("start"), 1.0)
     assert isinstance(status, Status) and status.state == "RUNNING"
     assert svc.machine.state is State.RUNNING
     # the reference robot starts at the robot's pose (the model's state), at rest
     ref = svc.reference.hold()
     np.testing.assert_array_equal([ref.x_r, ref.y_r, ref.theta_r], svc.engine.model.model().x[:3])
     assert (svc.reference.v, svc.reference.omega) == (0.0, 0.0)
-    svc._apply(RunAction("stop"), 2.0)
+    svc.requests.apply(RunAction("stop"), 2.0)
     assert svc.machine.state is State.IDLE
-    svc._apply(RunAction("stop"), 2.5)  # not running: no transition, no event
-    svc._apply(RunAction("reset_identifier"), 3.0)
+    svc.requests.apply(RunAction("stop"), 2.5)  # not running: no transition, no event
+    svc.requests.apply(RunAction("reset_identifier"), 3.0)
     assert svc.counters.identifier_resets == 1
     assert [(e.t, e.kind, e.detail) for e in svc.events] == [
         (1.0, "state", {"from": State.IDLE, "to": State.RUNNING, "reason": "start requested"}),
@@ -327,7 +353,7 @@ def test_start_stop_and_reset_identifier_are_applied_and_recorded_as_events() ->
         (3.0, "identifier_reset", {}),
     ]
     with pytest.raises(ValueError, match="unknown action 'launch'"):
-        svc._apply(RunAction("launch"), 4.0)
+        svc.requests.apply(RunAction("launch"), 4.0)
 
 
 def test_a_start_resets_every_controller_for_a_bumpless_switch_in() -> None:
@@ -335,21 +361,26 @@ def test_a_start_resets_every_controller_for_a_bumpless_switch_in() -> None:
     _link_ok(svc)
     st = svc.engine.controllers["super_twisting"]
     st.nu[:] = 5.0  # an integrator left wound up by an earlier run
-    svc._apply(RunAction("start"), 1.0)
+    svc.requests.apply(RunAction("start"), 1.0)
     np.testing.assert_array_equal(st.nu, [0.0, 0.0])
 
 
 def test_the_reset_window_counts_each_new_reset_once_and_drops_them_after_the_window() -> None:
     svc = _running(fault_on_link_lost=False)
     counters = svc.engine.identifier.counters
-    assert svc._count_identifier_resets(0.0, 1.0) == 0
+    assert svc.config.control.storm_window == 1.0
+
+    def count(t: float) -> int:
+        return svc.supervisor.count_resets(t, sum(counters.resets))
+
+    assert count(0.0) == 0
     counters.resets[2] += 3
-    assert svc._count_identifier_resets(0.5, 1.0) == 3
-    assert svc._count_identifier_resets(0.6, 1.0) == 3  # no new one: still 3
-    assert svc._count_identifier_resets(1.5, 1.0) == 3  # exactly the window old: kept
-    assert svc._count_identifier_resets(1.51, 1.0) == 0  # older than the window: dropped
+    assert count(0.5) == 3
+    assert count(0.6) == 3  # no new one: still 3
+    assert count(1.5) == 3  # exactly the window old: kept
+    assert count(1.51) == 0  # older than the window: dropped
     counters.resets[4] += 20_000  # more than the window holds: capped, not lost
-    assert svc._count_identifier_resets(2.0, 1.0) == 10_000
+    assert count(2.0) == 10_000
 
 
 def test_each_guard_faults_at_the_tick_time_with_its_reason_and_counts_numeric_faults() -> None:
@@ -357,31 +388,59 @@ def test_each_guard_faults_at_the_tick_time_with_its_reason_and_counts_numeric_f
     svc.counters.faults = 5
     limit = svc.config.control.divergence_resets
     svc.engine.identifier.counters.resets[3] += limit
-    svc._safety_checks(7.5, fresh=True)
+    _guard(svc, 7.5, fresh=True)
     assert svc.counters.faults == 6  # added to, not set
     assert svc.machine.history[-1].t == 7.5 and svc.events[-1].t == 7.5
     assert svc.machine.reason.startswith("numeric fault: identifier diverging")
     loss = _running(fault_on_link_lost=False)
     while not loss.link.monitor.up_loss_test.decided:
         loss.link.monitor.up_loss_test.update(lost=1, received=1)
-    loss._safety_checks(8.5, fresh=True)
+    _guard(loss, 8.5, fresh=True)
     assert loss.machine.history[-1].t == 8.5 and loss.events[-1].t == 8.5
     assert loss.machine.reason.startswith("link loss: the uplink (commands)")
 
 
 def test_fault_hands_the_machine_its_reason() -> None:
     svc = _running()
-    svc._fault("numeric fault: z", 1.0)
+    svc._fault(Fault("numeric fault: z"), 1.0)
     assert svc.machine.reason == "numeric fault: z"
 
 
 def test_start_and_stop_transitions_carry_the_request_time_and_resets_are_counted() -> None:
     svc = _service(ServiceConfig())
     _link_ok(svc)
-    svc._apply(RunAction("start"), 1.25)
+    svc.requests.apply(RunAction("start"), 1.25)
     assert svc.machine.history[-1].t == 1.25
-    svc._apply(RunAction("stop"), 2.25)
+    svc.requests.apply(RunAction("stop"), 2.25)
     assert svc.machine.history[-1].t == 2.25
-    svc._apply(RunAction("reset_identifier"), 3.0)
-    svc._apply(RunAction("reset_identifier"), 3.1)
+    svc.requests.apply(RunAction("reset_identifier"), 3.0)
+    svc.requests.apply(RunAction("reset_identifier"), 3.1)
     assert svc.counters.identifier_resets == 2
+
+
+# --- each guard alone: its reason, or None ------------------------------------------------------
+def test_each_guard_gives_its_reason_when_it_trips_and_none_when_quiet() -> None:
+    svc = _service(ServiceConfig())
+    ctl, mon = svc.config.control, svc.link.monitor
+    assert link_lost(mon) == "link LOST: no valid telemetry within the monitor's timeout"
+    _link_ok(svc)
+    assert link_lost(mon) is None
+    tripped = StatusFlags.WATCHDOG_TRIPPED | StatusFlags.MOTORS_ENABLED
+    assert robot_watchdog_tripped(tripped, fresh=False) is None  # old news: no fresh sample
+    assert robot_watchdog_tripped(StatusFlags.MOTORS_ENABLED, fresh=True) is None
+    assert robot_watchdog_tripped(tripped, fresh=True) == (
+        "robot watchdog tripped: no command reached the robot (uplink lost)"
+    )
+    assert heavy_loss(mon, ctl) is None
+    while not mon.up_loss_test.decided:
+        mon.up_loss_test.update(lost=1, received=1)
+    assert (heavy_loss(mon, ctl) or "").startswith("link loss: the uplink (commands)")
+    limit = ctl.divergence_resets
+    assert identifier_diverging(limit - 1, ctl) is None
+    assert identifier_diverging(limit, ctl) == (
+        f"numeric fault: identifier diverging ({limit} neuron resets in {ctl.storm_window:g} s)"
+    )
+    assert miss_storm(ctl.storm_misses - 1, ctl) is None
+    assert miss_storm(ctl.storm_misses, ctl) == (
+        f"deadline-miss storm: {ctl.storm_misses} missed in {ctl.storm_window:g} s"
+    )
