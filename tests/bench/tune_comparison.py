@@ -11,6 +11,8 @@ of its own law, every other gain as in TUNED_BY_REGIME, on the tuning seeds 100,
 
 * inverse optimal: P_v x P_i (R_v = R_i = I), one decade apart;
 * super-twisting: k1 x k2, an octave apart;
+* PI speed: kp x ki (k_aw = 50 /s), an octave apart (a first exploration on one seed put the
+  real-time regime's best near kp = 2 to 4, ki = 320, the noise-free one's higher);
 * super-twisting (kinematic): a x b scaling (k1_v, k1_w) = a (0.1, 0.5) and
   (k2_v, k2_w) = b (0.1, 0.5), an octave apart (a from 0.25 to 4, b from 1/16 to 1: a first
   pass with b from 0.25 to 4 found its best at the grid's lower edge of b, and one step
@@ -44,6 +46,7 @@ import numpy as np
 
 from hd2ctl.control.gains import (
     InverseOptimalGains,
+    PiSpeedGains,
     SuperTwistingGains,
     SuperTwistingKinematicGains,
 )
@@ -59,10 +62,13 @@ ST_K1 = (1.0, 2.0, 4.0, 8.0, 16.0)
 ST_K2 = (12.5, 25.0, 50.0, 100.0, 200.0)
 STK_A = (0.25, 0.5, 1.0, 2.0, 4.0)
 STK_B = (0.0625, 0.125, 0.25, 0.5, 1.0)
+PI_KP = (1.0, 2.0, 4.0, 8.0, 16.0)
+PI_KI = (80.0, 160.0, 320.0, 640.0, 1280.0)
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     "inverse_optimal": {"P_v": IO_P_V, "P_i": IO_P_I},
     "super_twisting": {"k1": ST_K1, "k2": ST_K2},
     "super_twisting_kinematic": {"a": STK_A, "b": STK_B},
+    "pi_speed": {"kp": PI_KP, "ki": PI_KI},
 }
 
 Gains = dict[str, float]
@@ -83,6 +89,9 @@ def settings_for(regime: str, controller: str, gains: Gains, st_best: Gains) -> 
         )
     if controller == "super_twisting":
         return s.with_gains(super_twisting=SuperTwistingGains(k1=gains["k1"], k2=gains["k2"]))
+    if controller == "pi_speed":
+        pi = s.block("pi_speed", PiSpeedGains)
+        return s.with_gains(pi_speed=PiSpeedGains(kp=gains["kp"], ki=gains["ki"], k_aw=pi.k_aw))
     a, b = gains["a"], gains["b"]
     return s.with_gains(
         super_twisting=(
@@ -182,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     with cf.ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for regime in args.regime or REGIMES:
             rec: dict[str, Any] = {}
-            st = TUNED_BY_REGIME[regime].super_twisting
+            st = TUNED_BY_REGIME[regime].block("super_twisting", SuperTwistingGains)
             st_best: Gains = {"k1": st.k1, "k2": st.k2}
             for ctrl in args.controller or list(GRIDS):
                 names = list(GRIDS[ctrl])

@@ -82,6 +82,7 @@ from hd2ctl.messages import (
 )
 from hd2ctl.messages import Request as LoopRequest
 from hd2ctl.messages.events import event_record_schema
+from hd2ctl.messages.registry import Controllers, controllers
 from hd2ctl.messages.wire import DecodeError, decoder, schema_components
 
 log = logging.getLogger(__name__)
@@ -182,6 +183,7 @@ _RESPONSES: dict[str, object] = {
     "LinkReport": LinkReport,
     "LoopFigures": LoopFigures,
     "RecordingEntry": RecordingEntry,
+    "Controllers": Controllers,
 }
 
 
@@ -281,6 +283,7 @@ def create_app(
         "RunIn": body_schema(RunIn),
     }
     limits = {"v_max": cfg.reference.v_max, "omega_max": cfg.reference.omega_max}
+    registry = controllers()
 
     def writes(
         body: str | None, *, auth: bool = True, refusals: bool = True, ok: str
@@ -348,6 +351,17 @@ def create_app(
     async def get_events(limit: Annotated[int, Query(ge=1, le=500)] = 100) -> _Message:
         """The most recent events (state changes, applied requests), oldest first."""
         return _Message([event_record(e) for e in service.events[-limit:]])
+
+    @app.get(
+        "/api/controllers",
+        tags=["gains"],
+        response_class=_Message,
+        responses=_json_response("Controllers"),
+    )
+    async def get_controllers() -> _Message:
+        """The registered controllers and every gains block with its fields' bounds and units
+        (the dashboard's gain editor is built from it)."""
+        return _Message(registry)
 
     # --- reference -----------------------------------------------------------------------------
     @app.get(

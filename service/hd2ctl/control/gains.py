@@ -17,6 +17,7 @@ __all__ = [
     "GainError",
     "InverseOptimalGains",
     "KinematicGains",
+    "PiSpeedGains",
     "SuperTwistingGains",
     "SuperTwistingKinematicGains",
     "spd_matrix",
@@ -88,3 +89,17 @@ class SuperTwistingKinematicGains:
 
     def __post_init__(self) -> None:
         validate(self, "super_twisting_kinematic")
+
+
+@dataclass(frozen=True, slots=True)
+class PiSpeedGains:
+    """Discrete PI on the sprocket-speed error with back-calculation anti-windup (eq. 30-31):
+    kp in V/(rad/s), ki in V/rad (V/(rad/s) per s), k_aw in 1/s (how fast the integral
+    unwinds the clipped part of the command; 0: no anti-windup but the clamp)."""
+
+    kp: float = scalar(1.0, 1e3, unit="V/(rad/s)")
+    ki: float = scalar(10.0, 1e5, low_closed=True, unit="V/rad")
+    k_aw: float = scalar(50.0, 1e4, low_closed=True, unit="1/s", doc="anti-windup")
+
+    def __post_init__(self) -> None:
+        validate(self, "pi_speed")

@@ -22,6 +22,7 @@ from typing import Any, Final, Protocol, TypeVar
 from hd2ctl.control.gains import (
     InverseOptimalGains,
     KinematicGains,
+    PiSpeedGains,
     SuperTwistingGains,
     SuperTwistingKinematicGains,
 )
@@ -30,10 +31,12 @@ from hd2ctl.identification.params import EkfParams
 __all__ = [
     "CONTROLLERS",
     "SHARED_BLOCKS",
+    "SHARED_TITLES",
     "BuildContext",
     "ControllerEntry",
     "TunableController",
     "block_of",
+    "block_title",
     "controller_names",
     "default_gains",
     "gain_blocks",
@@ -114,6 +117,10 @@ class ControllerEntry:
 SHARED_BLOCKS: Final[Mapping[str, type]] = MappingProxyType(
     {"kinematic": KinematicGains, "ekf": EkfParams}
 )
+#: How the dashboard names the shared blocks (a controller's own block takes its title).
+SHARED_TITLES: Final[Mapping[str, str]] = MappingProxyType(
+    {"kinematic": "kinematic tracker", "ekf": "EKF (identifier)"}
+)
 
 CONTROLLERS: Final[Mapping[str, ControllerEntry]] = MappingProxyType(
     {
@@ -143,6 +150,14 @@ CONTROLLERS: Final[Mapping[str, ControllerEntry]] = MappingProxyType(
                 "hd2ctl.control.super_twisting_kinematic:build",
                 "super-twisting at the kinematic level over the speed loop (eq. 28-29)",
             ),
+            ControllerEntry(
+                "pi_speed",
+                "PI speed",
+                PiSpeedGains,
+                ("kinematic", "pi_speed"),
+                "hd2ctl.control.pi_speed:build",
+                "discrete PI on the sprocket speeds, back-calculation anti-windup (eq. 30-31)",
+            ),
         )
     }
 )
@@ -155,6 +170,13 @@ def controller_names() -> tuple[str, ...]:
 def gain_blocks() -> dict[str, type]:
     """Every gains block by name: the shared ones, then each controller's own."""
     return {**SHARED_BLOCKS, **{name: e.gains for name, e in CONTROLLERS.items()}}
+
+
+def block_title(name: str) -> str:
+    """A gains block's title: a shared block's, or its controller's."""
+    if name in SHARED_TITLES:
+        return SHARED_TITLES[name]
+    return CONTROLLERS[name].title
 
 
 def default_gains() -> dict[str, object]:

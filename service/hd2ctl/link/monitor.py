@@ -49,7 +49,6 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from enum import StrEnum
 from operator import itemgetter
 from types import MappingProxyType
 from typing import Any, Final
@@ -58,34 +57,14 @@ import numpy as np
 import numpy.typing as npt
 
 from hd2ctl.link.clock import ClockOffsetEstimator
+from hd2ctl.link.jitter import InterarrivalJitter
+from hd2ctl.link.link_state import LinkState, LinkStateMachine, StateChange
 from hd2ctl.link.loss_test import LossCusum, LossTestConfig
+from hd2ctl.link.rtt import RttWindow
+from hd2ctl.link.sequence import Arrival, SequenceTracker
+from hd2ctl.link.uplink import UplinkCounters
 
-_SEQ_MOD: Final = 1 << 32
-_SEQ_HALF: Final = 1 << 31
-_SEEN_BITS: Final = 1024  # how far back a late packet can still be told from a duplicate
-_RESYNC_AFTER: Final = 8  # consecutive too-old packets that mean the robot restarted its count
 _P95_FRACTION: Final = 0.05
-
-
-class LinkState(StrEnum):
-    """The link's health, best first."""
-
-    OK = "ok"
-    DEGRADED = "degraded"
-    LOST = "lost"
-
-
-_RANK: Final = {LinkState.OK: 0, LinkState.DEGRADED: 1, LinkState.LOST: 2}
-_ONE_WAY_REFRESH_S: Final = 0.05
-
-
-class Arrival(StrEnum):
-    """How one telemetry packet relates to the ones before it."""
-
-    NEW = "new"  # newer than any seen: the one to use
-    LATE = "late"  # older than the newest, not seen before (reordered)
-    DUPLICATE = "duplicate"  # seen before
-    STALE = "stale"  # too far behind to tell; ignored
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,15 +112,6 @@ class MonitorConfig:
     def loss_test(self) -> LossTestConfig:
         """The sequential loss test's settings (p0, p1, h)."""
         return LossTestConfig(self.loss_tolerated, self.loss_fault, self.loss_evidence)
-
-
-@dataclass(frozen=True, slots=True)
-class StateChange:
-    """One transition of the link state at laptop time ``t`` (s)."""
-
-    t: float
-    old: LinkState
-    new: LinkState
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,6 +208,12 @@ def _fraction(num: float, den: float) -> float | None:
 class LinkMonitor:
     """Measures the link from the events the transport reports. See the module docstring.
 
+    It composes one part per measure: the downlink's sequence numbers
+    (link/sequence.py), the uplink's counters (link/uplink.py), the round-trip times
+    (link/rtt.py), the jitter (link/jitter.py), the robot's clock (link/clock.py), the two
+    sequential loss tests (link/loss_test.py) and the state machine (link/link_state.py); it
+    keeps the ages of the measurements used at the ticks itself.
+
     Args:
         config: windows and thresholds.
         now: the laptop time at which the monitor starts, s (LOST is declared
@@ -252,59 +228,22 @@ class LinkMonitor:
         now: float = 0.0,
         drop_reasons: tuple[str, ...] = (),
     ) -> None:
-        self.config = config if config is not None else MonitorConfig()
+        self.config = cfg = config if config is not None else MonitorConfig()
         self._t0 = now
-        self._state = LinkState.LOST
-        self._state_since = now
-        self._better_since: dict[LinkState, float | None] = {
-            LinkState.OK: None,
-            LinkState.DEGRADED: None,
-        }
-        self._transitions = 0
-        self.history: deque[StateChange] = deque(maxlen=64)
+        n = cfg.max_samples
+        self._machine = LinkStateMachine(cfg.recover_hold_s, now)
         self._drops: dict[str, int] = {str(r): 0 for r in drop_reasons}
         self._commands_sent = 0
-        n = self.config.max_samples
-        # downlink sequence tracking
-        self._first_ext: int | None = None
-        self._max_ext = 0
-        self._seen = 0  # bit i: sequence number (max_ext - i) received
-        self._run_received = 0  # unique packets since the first of this run
-        self._prior_expected = 0  # totals of the runs before the last reset_sequence()
-        self._prior_received = 0
-        self._reordered = 0
-        self._duplicates = 0
-        self._stale = 0
-        self._stale_run = 0
+        # sequential loss tests (docs/link.md §2.1), fed by the sequence and the counters
+        self.down_loss_test = LossCusum(cfg.loss_test)
+        self.up_loss_test = LossCusum(cfg.loss_test)
+        self.sequence = SequenceTracker(self.down_loss_test, n)
+        self.uplink = UplinkCounters(self.up_loss_test, n)
+        self.rtt = RttWindow(cfg.rtt_degraded_s, n)
+        self.jitter = InterarrivalJitter()
+        self.clock = ClockOffsetEstimator()  # the robot's clock
         self._resyncs = 0
         self._last_arrival: float | None = None
-        self._down_win: deque[tuple[float, int]] = deque(maxlen=n)  # (t, gap before)
-        self._down_win_gaps = 0
-        self._down_win_recv = 0
-        # bursts
-        self._burst_count = 0
-        self._burst_total = 0
-        self._burst_max = 0
-        self._burst_win: deque[tuple[float, int]] = deque(maxlen=n)
-        # jitter (RFC 3550 A.8), in seconds
-        self._jitter: float | None = None
-        self._prev_transit: float | None = None
-        # uplink counters
-        self._up_base: tuple[int, int] | None = None
-        self._up_prior: tuple[int, int] = (0, 0)
-        self._up_last: tuple[int, int] = (0, 0)
-        self._up_win: deque[tuple[float, int, int]] = deque(maxlen=n)
-        # sequential loss tests (docs/link.md §2.1)
-        self.down_loss_test = LossCusum(self.config.loss_test)
-        self.up_loss_test = LossCusum(self.config.loss_test)
-        # round-trip times
-        self._rtt: deque[tuple[float, float]] = deque(maxlen=n)
-        self._rtt_above = 0  # samples in the window above rtt_degraded_s
-        self._rtt_last: float | None = None
-        self._rtt_median_cache: tuple[float, float | None] = (0.0, None)  # (computed at, s)
-        self._rtt_count = 0
-        # the robot's clock
-        self.clock = ClockOffsetEstimator()
         # ages at ticks
         self._ages: deque[tuple[float, float]] = deque(maxlen=n)
         self._age_last: float | None = None
@@ -312,6 +251,11 @@ class LinkMonitor:
         self._stale_ticks = 0
         self._stale_tick_run = 0
         self._max_stale_run = 0
+
+    @property
+    def history(self) -> deque[StateChange]:
+        """The last 64 transitions of the link state."""
+        return self._machine.history
 
     # ----------------------------------------------------------------- events
 
@@ -349,34 +293,18 @@ class LinkMonitor:
                 takes it with the echo: docs/link.md §1.1).
         """
         arrival = self._sequence(seq, now)
-        if arrival is Arrival.STALE:
-            return arrival
-        if arrival is Arrival.DUPLICATE:
-            self._duplicates += 1
+        if arrival in (Arrival.STALE, Arrival.DUPLICATE):
             return arrival
         self._last_arrival = now if self._last_arrival is None else max(self._last_arrival, now)
-        # RFC 3550 A.8: transit = arrival - timestamp; D = transit - previous transit
-        transit = now - sample_time_s
-        if self._prev_transit is not None:
-            d = abs(transit - self._prev_transit)
-            j = self._jitter if self._jitter is not None else 0.0
-            self._jitter = j + (d - j) / 16.0
-        self._prev_transit = transit
+        self.jitter.update(now, sample_time_s)
         if echo_sent_s is not None:
             rtt = now - echo_sent_s - echo_hold_s
             if math.isfinite(rtt) and rtt >= 0.0:
-                self._add_rtt(now, rtt)
+                self.rtt.add(now, rtt)
             if sent_s is not None and arrival is Arrival.NEW:
                 self.clock.add(echo_sent_s, sent_s - echo_hold_s, sent_s, now)
         if arrival is Arrival.NEW and commands_received is not None and commands_missed is not None:
-            counters = (int(commands_received), int(commands_missed))
-            if self._up_base is None:
-                self._up_base = counters
-            else:
-                dr, dm = counters[0] - self._up_last[0], counters[1] - self._up_last[1]
-                self.up_loss_test.update(dm, dr)
-            self._up_last = counters
-            self._up_win.append((now, *counters))
+            self.uplink.observe(now, commands_received, commands_missed)
         self._evict(now)
         return arrival
 
@@ -384,9 +312,7 @@ class LinkMonitor:
         """A valid robot packet other than telemetry (a HELLO_ACK) arrived: it takes a seq from
         the robot's one counter, so it counts for loss and order, not for jitter or RTT."""
         arrival = self._sequence(seq, now)
-        if arrival is Arrival.DUPLICATE:
-            self._duplicates += 1
-        elif arrival is not Arrival.STALE:
+        if arrival not in (Arrival.STALE, Arrival.DUPLICATE):
             self._last_arrival = now if self._last_arrival is None else max(self._last_arrival, now)
         self._evict(now)
         return arrival
@@ -394,17 +320,9 @@ class LinkMonitor:
     def reset_sequence(self) -> None:
         """The robot restarted (a new session): forget its sequence numbers and counters'
         baseline; the next packet starts the count again. Cumulative totals are kept."""
-        if self._first_ext is not None:
-            self._prior_expected += self._max_ext - self._first_ext + 1
-            self._prior_received += self._run_received
-        self._first_ext = None
-        self._run_received = 0
-        self._stale_run = 0
-        r, m = self._up_totals()
-        self._up_prior = (r, m)
-        self._up_base = None
-        self._up_win.clear()
-        self._prev_transit = None
+        self.sequence.reset()
+        self.uplink.reset()
+        self.jitter.restart()
         self.down_loss_test.reset()
         self.up_loss_test.reset()
         self.clock.reset()
@@ -423,7 +341,7 @@ class LinkMonitor:
             self._stale_tick_run += 1
             self._max_stale_run = max(self._max_stale_run, self._stale_tick_run)
         if self._last_arrival is not None:
-            age = now - self._last_arrival + (self._one_way(now) or 0.0)
+            age = now - self._last_arrival + (self.rtt.one_way(now) or 0.0)
             self._age_last = age
             self._ages.append((now, age))
         return self.update(now)
@@ -431,88 +349,20 @@ class LinkMonitor:
     # ----------------------------------------------------------- bookkeeping
 
     def _sequence(self, seq: int, now: float) -> Arrival:
-        seq &= _SEQ_MOD - 1
-        if self._first_ext is None:
-            self._first_ext = self._max_ext = seq
-            self._seen = 1
-            self._run_received = 1
-            self.down_loss_test.update(0, 1)
-            return Arrival.NEW
-        delta = (seq - self._max_ext) % _SEQ_MOD
-        if 0 < delta < _SEQ_HALF:  # newer
-            self._stale_run = 0
-            self._max_ext += delta
-            self._seen = ((self._seen << delta) | 1) & ((1 << _SEEN_BITS) - 1)
-            self._run_received += 1
-            gap = delta - 1
-            self._down_win.append((now, gap))
-            self._down_win_gaps += gap
-            self._down_win_recv += 1
-            self.down_loss_test.update(gap, 1)
-            if gap > 0:
-                self._burst_count += 1
-                self._burst_total += gap
-                self._burst_max = max(self._burst_max, gap)
-                self._burst_win.append((now, gap))
-            return Arrival.NEW
-        behind = (self._max_ext - seq) % _SEQ_MOD
-        if behind < _SEEN_BITS:
-            bit = 1 << behind
-            if self._seen & bit:
-                self._stale_run = 0
-                return Arrival.DUPLICATE
-            self._stale_run = 0
-            self._seen |= bit
-            self._run_received += 1
-            self._reordered += 1
-            self._down_win.append((now, -1))
-            self._down_win_gaps -= 1
-            self._down_win_recv += 1
-            self.down_loss_test.update(-1, 1)  # it filled a gap counted as lost
-            return Arrival.LATE
-        self._stale += 1
-        self._stale_run += 1
-        if self._stale_run >= _RESYNC_AFTER:  # the robot restarted its sequence numbers
-            self.reset_sequence()
-            return self._sequence(seq, now)
-        return Arrival.STALE
-
-    def _add_rtt(self, now: float, rtt: float) -> None:
-        self._rtt.append((now, rtt))
-        self._rtt_last = rtt
-        self._rtt_count += 1
-        if rtt > self.config.rtt_degraded_s:
-            self._rtt_above += 1
+        arrival = self.sequence.observe(seq, now)
+        if arrival is Arrival.STALE and self.sequence.needs_resync:
+            self.reset_sequence()  # the robot restarted its sequence numbers
+            return self.sequence.observe(seq, now)
+        return arrival
 
     def _evict(self, now: float) -> None:
         """Drop the window entries older than ``now - window_s``."""
         horizon = now - self.config.window_s
-        while self._down_win and self._down_win[0][0] < horizon:
-            _, gap = self._down_win.popleft()
-            self._down_win_gaps -= gap
-            self._down_win_recv -= 1
-        while self._burst_win and self._burst_win[0][0] < horizon:
-            self._burst_win.popleft()
-        while len(self._up_win) > 1 and self._up_win[0][0] < horizon:
-            self._up_win.popleft()
-        while self._rtt and self._rtt[0][0] < horizon:
-            _, rtt = self._rtt.popleft()
-            if rtt > self.config.rtt_degraded_s:
-                self._rtt_above -= 1
+        self.sequence.evict(horizon)
+        self.uplink.evict(horizon)
+        self.rtt.evict(horizon)
         while self._ages and self._ages[0][0] < horizon:
             self._ages.popleft()
-
-    def _one_way(self, now: float) -> float | None:
-        """Median RTT / 2 over the window, recomputed at most every 50 ms: the median of the
-        2000 samples of a 2 s window at 1 ms costs ~0.1-0.15 ms (tests/bench/bench_monitor.py
-        prints what a capture, which includes it when due, costs)."""
-        if not self._rtt:
-            return None
-        t_cached, median = self._rtt_median_cache
-        if median is None or now - t_cached >= _ONE_WAY_REFRESH_S or now < t_cached:
-            median = float(np.median(_values(self._rtt)))
-            self._rtt_median_cache = (now, median)
-        return 0.5 * median
 
     # ------------------------------------------------------------------ state
 
@@ -530,69 +380,28 @@ class LinkMonitor:
             up is not None and up > cfg.loss_degraded
         ):
             return LinkState.DEGRADED
-        if self._rtt and self._rtt_above > _P95_FRACTION * len(self._rtt):
+        rtt = self.rtt
+        if rtt.samples and rtt.above > _P95_FRACTION * len(rtt.samples):
             return LinkState.DEGRADED
         return LinkState.OK
 
     def update(self, now: float) -> LinkState:
         """Advance the state machine to ``now`` and return the state."""
         self._evict(now)
-        target = self._conditions(now)
-        rank = _RANK[target]
-        for level in (LinkState.OK, LinkState.DEGRADED):
-            if _RANK[level] >= rank:  # the target is at least this good
-                if self._better_since[level] is None:
-                    self._better_since[level] = now
-            else:
-                self._better_since[level] = None
-        if rank > _RANK[self._state]:
-            self._enter(target, now)
-            return self._state
-        hold = self.config.recover_hold_s
-        for level in (LinkState.OK, LinkState.DEGRADED):
-            since = self._better_since[level]
-            if _RANK[level] >= _RANK[self._state]:
-                break
-            if since is not None and now - since >= hold:
-                self._enter(level, now)
-                break
-        return self._state
-
-    def _enter(self, state: LinkState, now: float) -> None:
-        if state is self._state:
-            return
-        self.history.append(StateChange(now, self._state, state))
-        self._state = state
-        self._state_since = now
-        self._transitions += 1
+        return self._machine.update(now, self._conditions(now))
 
     @property
     def state(self) -> LinkState:
         """The state as of the last :meth:`update` (or tick)."""
-        return self._state
+        return self._machine.state
 
     # ---------------------------------------------------------------- figures
 
-    def _up_totals(self) -> tuple[int, int]:
-        r, m = self._up_prior
-        if self._up_base is not None:
-            r += self._up_last[0] - self._up_base[0]
-            m += self._up_last[1] - self._up_base[1]
-        return r, m
-
     def _down_loss_window(self) -> float | None:
-        return _fraction(self._down_win_gaps, self._down_win_gaps + self._down_win_recv)
-
-    def _up_window_counts(self) -> tuple[int, int]:
-        """(missed, received + missed) commands the robot counted within the window."""
-        if len(self._up_win) < 2:
-            return 0, 0
-        _, r0, m0 = self._up_win[0]
-        _, r1, m1 = self._up_win[-1]
-        return int(m1 - m0), int((r1 - r0) + (m1 - m0))
+        return _fraction(*self.sequence.window_counts)
 
     def _up_loss_window(self) -> float | None:
-        return _fraction(*self._up_window_counts())
+        return _fraction(*self.uplink.window_counts())
 
     def snapshot(self, now: float) -> LinkSnapshot:
         """Every figure at ``now`` (advances the state machine first)."""
@@ -604,50 +413,47 @@ class LinkMonitor:
         of the one-way estimate when it is due), not the percentiles, so the control thread
         can take it and leave :meth:`LinkCapture.snapshot` to another thread."""
         state = self.update(now)
-        expected = self._prior_expected
-        if self._first_ext is not None:
-            expected += self._max_ext - self._first_ext + 1
-        received = self._prior_received + self._run_received
-        lost = max(0, expected - received)
-        up_r, up_m = self._up_totals()
-        bursts_win = [g for _, g in self._burst_win]
+        seq, machine = self.sequence, self._machine
+        up_r, up_m = self.uplink.totals()
+        bursts_win = seq.window_bursts
         clock = self.clock.estimate
         delays = self.clock.delays()
+        down_lost_w, down_expected_w = seq.window_counts
         scalars: dict[str, Any] = dict(
             t=now,
             state=state,
-            time_in_state_s=now - self._state_since,
-            transitions=self._transitions,
-            telemetry_received=received,
-            telemetry_reordered=self._reordered,
-            telemetry_duplicates=self._duplicates,
-            telemetry_stale=self._stale,
+            time_in_state_s=now - machine.since,
+            transitions=machine.transitions,
+            telemetry_received=seq.received,
+            telemetry_reordered=seq.reordered,
+            telemetry_duplicates=seq.duplicates,
+            telemetry_stale=seq.stale,
             sequence_resets=self._resyncs,
-            down_expected=expected,
-            down_lost=lost,
-            down_loss=_fraction(lost, expected),
-            down_loss_window=self._down_loss_window(),
-            down_expected_window=self._down_win_gaps + self._down_win_recv,
+            down_expected=seq.expected,
+            down_lost=seq.lost,
+            down_loss=_fraction(seq.lost, seq.expected),
+            down_loss_window=_fraction(down_lost_w, down_expected_w),
+            down_expected_window=down_expected_w,
             down_loss_evidence=self.down_loss_test.statistic,
-            burst_count=self._burst_count,
-            burst_mean=(self._burst_total / self._burst_count) if self._burst_count else None,
-            burst_max=self._burst_max,
+            burst_count=seq.burst_count,
+            burst_mean=(seq.burst_total / seq.burst_count) if seq.burst_count else None,
+            burst_max=seq.burst_max,
             burst_count_window=len(bursts_win),
             burst_max_window=max(bursts_win, default=0),
             since_last_telemetry_s=(
                 None if self._last_arrival is None else now - self._last_arrival
             ),
-            jitter_s=self._jitter,
+            jitter_s=self.jitter.value,
             commands_sent=self._commands_sent,
             up_received=up_r,
             up_missed=up_m,
             up_loss=_fraction(up_m, up_r + up_m),
             up_loss_window=self._up_loss_window(),
-            up_expected_window=self._up_window_counts()[1],
+            up_expected_window=self.uplink.window_counts()[1],
             up_loss_evidence=self.up_loss_test.statistic,
-            rtt_samples=len(self._rtt),
-            rtt_last_s=self._rtt_last,
-            one_way_s=self._one_way(now),
+            rtt_samples=len(self.rtt.samples),
+            rtt_last_s=self.rtt.last,
+            one_way_s=self.rtt.one_way(now),
             clock_offset_s=None if clock is None else clock.offset_at(now),
             clock_skew_ppm=None if clock is None else clock.skew * 1e6,
             clock_exchanges=self.clock.exchanges,
@@ -660,7 +466,7 @@ class LinkMonitor:
             drops=MappingProxyType(dict(self._drops)),
             drops_total=sum(self._drops.values()),
         )
-        return LinkCapture(MappingProxyType(scalars), list(self._rtt), list(self._ages))
+        return LinkCapture(MappingProxyType(scalars), list(self.rtt.samples), list(self._ages))
 
 
 @dataclass(frozen=True, slots=True)

@@ -295,6 +295,8 @@ class Recorder:
         self._queue_max = 0
         self._written_before = 0  # totals of finished runs
         self._dropped_before = 0
+        self._finishing: list[_Run] = []  # stopped, their writer still finishing the file
+        atexit.register(self._stop_at_exit)
 
     # -- the control loop's side -----------------------------------------------------------
 
@@ -411,7 +413,6 @@ class Recorder:
             )
             run.thread.start()
             self._run = run
-            atexit.register(self._stop_at_exit)
             log.info("recording %s to %s", recording_id, path)
             return RecordingInfo(
                 recording_id, path, run.size, started_at(recording_id), False, None, True
@@ -431,12 +432,15 @@ class Recorder:
             return recording_id, path, file
         raise RecorderError(f"could not create a new recording file in {self.directory}")
 
-    def stop_run(self) -> RecordingInfo | None:
+    def stop_run(self, *, wait: bool = True) -> RecordingInfo | None:
         """Drain the queue, write the summary and footer, close the file.
 
         Returns the finished recording, or None when nothing was being recorded (so a second
         call does nothing). Raises RecorderError when the writer failed during the run (the
-        file is then closed as it was: readable like a killed recording).
+        file is then closed as it was: readable like a killed recording). With ``wait``
+        False it returns None at once and the writer thread finishes the file (a new run may
+        start meanwhile: the service's frame sink does this, so that it never waits on the
+        disk); :meth:`join` waits for the runs still being finished.
         """
         with self._state_lock:
             run = self._run
@@ -445,31 +449,45 @@ class Recorder:
             with self._lock:
                 run.closing = True
                 run.queue.put(None)
-            if run.thread is not None:
-                run.thread.join()
             self._run = None
-            atexit.unregister(self._stop_at_exit)
+            self._finishing.append(run)
+        if not wait:
+            return None
+        if run.thread is not None:
+            run.thread.join()
+        if run.error is not None:
+            raise RecorderError(f"recording {run.id} failed: {run.error}") from run.error
+        return describe(run.path)
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait for the writers of the runs stopped without waiting."""
+        for run in list(self._finishing):
+            if run.thread is not None:
+                run.thread.join(timeout)
+
+    def _settle(self, run: _Run) -> None:
+        """A run's writer is done: its totals join the Recorder's (on the writer thread)."""
+        with self._lock:
             self._written_before += run.written
             self._dropped_before += run.dropped + run.rejected
             self._last_size = run.size
-            dropped = run.dropped + run.rejected
-            if run.error is not None:
-                raise RecorderError(f"recording {run.id} failed: {run.error}") from run.error
-            log.info(
-                "recording %s finished: %d ticks, %d events, %d dropped, %d bytes",
-                run.id,
-                run.sequences[_TICK],
-                run.sequences[_EVENT],
-                dropped,
-                run.size,
-            )
-            return describe(run.path)
+            if run in self._finishing:
+                self._finishing.remove(run)
+        log.info(
+            "recording %s finished: %d ticks, %d events, %d dropped, %d bytes",
+            run.id,
+            run.sequences[_TICK],
+            run.sequences[_EVENT],
+            run.dropped + run.rejected,
+            run.size,
+        )
 
     def _stop_at_exit(self) -> None:
         try:
             self.stop_run()
         except RecorderError:
             log.exception("recorder: stopping the run at exit")
+        self.join()
 
     def __enter__(self) -> Recorder:
         return self
@@ -505,6 +523,8 @@ class Recorder:
                 self._discard_until_stopped(run)
             with contextlib.suppress(OSError):
                 run.file.close()
+        finally:
+            self._settle(run)
 
     def _write_until_stopped(self, run: _Run) -> None:
         # Poll, never block on the queue: a put then wakes no thread (a put to a queue that a

@@ -49,9 +49,9 @@ from hd2ctl.messages import (
 from hd2ctl.messages.wire import DecodeError, union_decoder
 from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
-from hd2ctl.runtime.recording import RecordingFeed
+from hd2ctl.runtime.queues import drain
+from hd2ctl.runtime.recording import RecordingSwitch
 from hd2ctl.runtime.service import ControlService, Outcome
-from hd2ctl.runtime.telemetry import drain
 
 log = logging.getLogger("hd2ctl.worker")
 
@@ -59,24 +59,26 @@ SNAPSHOT_PERIOD_S = 0.1
 
 
 class _FrameSink:
-    """Hands every frame to the API process in batches, and to the recording, off the loop
-    thread.
+    """The one frame pipeline: every frame to the API process in batches and, with every
+    event, to the recording, off the loop thread.
 
     The loop thread only puts the frame (or event) on a queue (:meth:`tick`, :meth:`event`,
-    never block). A thread of its own looks at the queue every ``POLL_S``, JSON-encodes each
+    never block). A thread of its own looks at the queue every ``POLL_S``, encodes each
     frame once and sends what is there as ``{"type": "frames", "frames": [...]}`` datagrams of
     at most ``BATCH`` frames, without blocking: a datagram the API process has no room for is
     dropped and its frames counted in :attr:`dropped`. The same bytes go to the recording
-    (``recording``), with the events, in the loop's order: the recorder does not encode the
-    frame a second time. Encoding in the loop thread cost about a tenth of the control
-    process's CPU at 1 ms (py-spy), on the tick's own time; polling rather than a blocking
-    get() keeps this thread from being woken, and handed the GIL, on every tick.
+    (``recording``, runtime/recording.py), with the events, in the loop's order: the state
+    events open and close its files, and the recorder writes the bytes as they are (its
+    writer thread is the only other one a frame passes on its way to the disk). Encoding in
+    the loop thread cost about a tenth of the control process's CPU at 1 ms (py-spy), on the
+    tick's own time; polling rather than a blocking get() keeps this thread from being
+    woken, and handed the GIL, on every tick.
     """
 
     POLL_S = 0.005
     BATCH = 16
 
-    def __init__(self, sender: DatagramSender, recording: RecordingFeed | None = None) -> None:
+    def __init__(self, sender: DatagramSender, recording: RecordingSwitch | None = None) -> None:
         self._sender = sender
         self._recording = recording
         self._queue: queue.SimpleQueue[Frame | Event] = queue.SimpleQueue()
@@ -131,7 +133,7 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
-def _stamped(status: Status, frames: _FrameSink, feed: RecordingFeed | None) -> Status:
+def _stamped(status: Status, frames: _FrameSink, feed: RecordingSwitch | None) -> Status:
     """The status with what only the control process knows: the recording in progress,
     the frames the API process had no room for, this process's pid."""
     return msgspec.structs.replace(
@@ -146,7 +148,7 @@ def _reply(
     service: ControlService,
     sender: DatagramSender,
     frames: _FrameSink,
-    feed: RecordingFeed | None,
+    feed: RecordingSwitch | None,
     request_id: int,
     events_after: int,
     fut: Future[Outcome],
@@ -178,7 +180,7 @@ def _snapshots(
     service: ControlService,
     sender: DatagramSender,
     frames: _FrameSink,
-    feed: RecordingFeed | None,
+    feed: RecordingSwitch | None,
     stop: threading.Event,
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
@@ -221,7 +223,7 @@ def run_worker(
     service = ControlService(config, build_link(config, robot))
     feed = None
     if config.service.record:
-        feed = RecordingFeed(
+        feed = RecordingSwitch(
             Path(config.service.record_dir),
             config.public(),
             t0_unix_ns=service.t0_unix_ns,

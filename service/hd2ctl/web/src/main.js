@@ -8,6 +8,7 @@ import { api, get, post, put, ApiError, getToken, setToken, onUnauthorized } fro
 import { ChartSet } from "./charts.js";
 import { COLUMNS, FrameDecoder } from "./frames.js";
 import { clearErrors, formatMatrix, matrix, number, ParseError, points, showDetail, showError } from "./forms.js";
+import { buildGainForms } from "./gains.js";
 import { PagePerf } from "./perf.js";
 import { ColumnStore } from "./ring.js";
 import { TelemetryClient } from "./telemetry.js";
@@ -353,7 +354,8 @@ async function loadReference() {
 }
 
 // --- gains ----------------------------------------------------------------------------------
-for (const form of document.querySelectorAll("form.gains")) {
+// the forms of the gains blocks come from the registry (GET /api/controllers, src/gains.js)
+function wireGainForm(form) {
   const group = form.dataset.group;
   if (group !== "controller" && group !== "delay") {
     for (const el of form.querySelectorAll("[name]")) el.dataset.loc = `${group}.${el.name}`;
@@ -363,6 +365,24 @@ for (const form of document.querySelectorAll("form.gains")) {
     const r = await act(group.replace("_", " "), () => put("/api/gains", gainsBody(form)), form);
     if (r) showGains(r, form);
   });
+  // An input the user has typed into keeps its text until its form is applied: the periodic
+  // refresh from GET /api/gains (another client may change them) only updates the others.
+  for (const el of form.querySelectorAll("[name]")) {
+    el.addEventListener("input", () => { el.dataset.edited = "1"; });
+  }
+}
+for (const form of document.querySelectorAll("form.gains")) wireGainForm(form);
+
+async function loadControllers() {
+  try {
+    const registry = await get("/api/controllers");
+    const forms = buildGainForms(
+      registry, $("#form-controller").elements.controller, $("#gain-blocks"), $("#gain-blocks-identifier"),
+    );
+    for (const form of forms) wireGainForm(form);
+  } catch (err) {
+    $("#form-controller .form-error").textContent = `could not read the controllers: ${err.message}`;
+  }
 }
 
 function gainsBody(form) {
@@ -375,12 +395,6 @@ function gainsBody(form) {
     body[el.name] = el.dataset.kind === "matrix" ? matrix(el) : number(el);
   }
   return { [group]: body };
-}
-
-// An input the user has typed into keeps its text until its form is applied: the periodic
-// refresh from GET /api/gains (another client may change them) only updates the others.
-for (const el of document.querySelectorAll("form.gains [name]")) {
-  el.addEventListener("input", () => { el.dataset.edited = "1"; });
 }
 
 function showGains(g, appliedForm = null) {
@@ -482,7 +496,7 @@ function showPerf() {
 }
 
 loadProfiles().then(loadReference);
-loadGains();
+loadControllers().then(loadGains);
 loadRecordings();
 pollStatus();
 setInterval(pollStatus, 500);

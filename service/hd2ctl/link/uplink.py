@@ -1,0 +1,58 @@
+"""The uplink's loss, from the robot's own counters (docs/link.md §1): it counts the commands
+received and missed (gaps in their sequence numbers); loss = missed / (received + missed),
+from the counters' change since the first telemetry (cumulative) or across the window."""
+
+from __future__ import annotations
+
+from collections import deque
+
+from hd2ctl.link.loss_test import LossCusum
+
+__all__ = ["UplinkCounters"]
+
+
+class UplinkCounters:
+    """``loss_test`` is fed each change of the counters (the uplink's sequential test)."""
+
+    def __init__(self, loss_test: LossCusum, max_samples: int) -> None:
+        self._loss_test = loss_test
+        self._base: tuple[int, int] | None = None
+        self._prior: tuple[int, int] = (0, 0)
+        self._last: tuple[int, int] = (0, 0)
+        self._window: deque[tuple[float, int, int]] = deque(maxlen=max_samples)
+
+    def observe(self, now: float, received: int, missed: int) -> None:
+        counters = (int(received), int(missed))
+        if self._base is None:
+            self._base = counters
+        else:
+            dr, dm = counters[0] - self._last[0], counters[1] - self._last[1]
+            self._loss_test.update(dm, dr)
+        self._last = counters
+        self._window.append((now, *counters))
+
+    def reset(self) -> None:
+        """A restarted robot counts from zero: keep the totals, forget the baseline."""
+        self._prior = self.totals()
+        self._base = None
+        self._window.clear()
+
+    def evict(self, horizon: float) -> None:
+        while len(self._window) > 1 and self._window[0][0] < horizon:
+            self._window.popleft()
+
+    def totals(self) -> tuple[int, int]:
+        """(received, missed) since the start."""
+        r, m = self._prior
+        if self._base is not None:
+            r += self._last[0] - self._base[0]
+            m += self._last[1] - self._base[1]
+        return r, m
+
+    def window_counts(self) -> tuple[int, int]:
+        """(missed, received + missed) commands the robot counted within the window."""
+        if len(self._window) < 2:
+            return 0, 0
+        _, r0, m0 = self._window[0]
+        _, r1, m1 = self._window[-1]
+        return int(m1 - m0), int((r1 - r0) + (m1 - m0))
