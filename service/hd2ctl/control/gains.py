@@ -99,7 +99,7 @@ class PiSpeedGains:
 
     kp: float = scalar(1.0, 1e3, unit="V/(rad/s)")
     ki: float = scalar(10.0, 1e5, low_closed=True, unit="V/rad")
-    k_aw: float = scalar(50.0, 1e4, low_closed=True, unit="1/s", doc="anti-windup")
+    k_aw: float = scalar(50.0, 1e4, low_closed=True, unit="1/s", doc="anti-windup", defaulted=True)
 
     def __post_init__(self) -> None:
         validate(self, "pi_speed")

@@ -1,4 +1,4 @@
-"""Discrete PI speed control under the kinematic tracker (docs/method.md §5.5, eq. 30-31).
+"""Discrete PI speed control under the kinematic tracker (docs/method.md §5.6, eq. 30-31).
 
 The same kinematic tracker as the other controllers gives the desired sprocket speeds
 chi2_ref; each track's voltage comes from a PI law on the speed error e = chi2_ref - chi2,

@@ -33,7 +33,7 @@ from hd2ctl.experiments.metrics import tracking_rmse
 from hd2ctl.experiments.scenarios import COMPARISON_PROFILE, TUNED, TUNED_REALTIME
 from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 
-CONTROLLERS: Final = ("inverse_optimal", "super_twisting", "super_twisting_kinematic")
+CONTROLLERS: Final = ("inverse_optimal", "super_twisting", "super_twisting_kinematic", "pi_speed")
 REGIMES: Final = ("noise_free", "realtime")
 DURATION_S: Final = 20.0
 TRANSIENT_S: Final = 3.0

@@ -77,7 +77,8 @@ def _error(message: str) -> int:
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
-    from hd2ctl.experiments.reproduce import format_summary, reproduce, select_scenarios
+    from hd2ctl.experiments.report import format_summary
+    from hd2ctl.experiments.reproduce import reproduce, select_scenarios
     from hd2ctl.robot.plant import PlantConfigError, PlantParams
 
     plant = PlantParams()

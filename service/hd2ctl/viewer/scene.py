@@ -1,7 +1,7 @@
 """The 3D viewer: a viser scene fed from the telemetry hub, read-only (docs/dashboard.md).
 
 viser runs its own web server and event loop on its own thread. One more daemon thread here
-polls :meth:`TelemetryHub.latest` at ``rate_hz`` (30 Hz by default) and moves the scene: the
+polls :meth:`FrameHub.latest` at ``rate_hz`` (30 Hz by default) and moves the scene: the
 robot (a body and two tracks) at the real pose (``x`` when the tick had a sample, else
 ``x_used``), a translucent ghost at the identified pose (``xhat``), the reference robot
 (``ref``) as a green wireframe, and a trail of each of the three paths. The viewer holds no
