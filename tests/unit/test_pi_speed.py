@@ -120,4 +120,6 @@ def test_pi_speed_tracks_the_simulation_scenario_within_the_measured_bounds() ->
     assert np.isfinite(tr.u).all() and np.abs(tr.u).max() <= TUNED.u_limit
     track = tracking_rmse(tr, 2.0)
     print({k: f"{v:.3g}" for k, v in track.items()})
-    assert track["x"] < 1.0 and track["y"] < 1.0 and track["theta"] < 1.0  # placeholder
+    # measured with TUNED's pi_speed (kp 16, ki 1280): x 2.81 um, y 5.07 um, theta 6.12 urad;
+    # bounds at 3x (deterministic: the run is the same on every machine)
+    assert track["x"] < 8.5e-6 and track["y"] < 1.5e-5 and track["theta"] < 1.9e-5, track

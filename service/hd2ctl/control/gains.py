@@ -95,10 +95,15 @@ class SuperTwistingKinematicGains:
 class PiSpeedGains:
     """Discrete PI on the sprocket-speed error with back-calculation anti-windup (eq. 30-31):
     kp in V/(rad/s), ki in V/rad (V/(rad/s) per s), k_aw in 1/s (how fast the integral
-    unwinds the clipped part of the command; 0: no anti-windup but the clamp)."""
+    unwinds the clipped part of the command; 0: no anti-windup but the clamp).
 
-    kp: float = scalar(1.0, 1e3, unit="V/(rad/s)")
-    ki: float = scalar(10.0, 1e5, low_closed=True, unit="V/rad")
+    The defaults are the real-time regime's grid best (docs/results.md, "Tuning"), not the
+    noise-free one's as for the other classes: the noise-free best (kp 16, ki 1280, TUNED)
+    chatters at 3 ms with the HD2's sensor noise (95 % of the ticks in the real-time grid),
+    and the service runs in that regime."""
+
+    kp: float = scalar(4.0, 1e3, unit="V/(rad/s)")
+    ki: float = scalar(320.0, 1e5, low_closed=True, unit="V/rad")
     k_aw: float = scalar(50.0, 1e4, low_closed=True, unit="1/s", doc="anti-windup", defaulted=True)
 
     def __post_init__(self) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 from hd2ctl.control.gains import (
     InverseOptimalGains,
     KinematicGains,
+    PiSpeedGains,
     SuperTwistingGains,
     SuperTwistingKinematicGains,
 )
@@ -33,11 +34,13 @@ TUNED = ControllerSettings.of(
     super_twisting_kinematic=SuperTwistingKinematicGains(
         k1_v=0.1, k2_v=0.1, k1_w=0.5, k2_w=0.5, k_lat=10.0
     ),
+    pi_speed=PiSpeedGains(kp=16.0, ki=1280.0),
 )
 TUNED_REALTIME = TUNED.with_gains(
     inverse_optimal=InverseOptimalGains(
         P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e3 * np.eye(2), R_i=np.eye(2)
     ),
+    pi_speed=PiSpeedGains(kp=4.0, ki=320.0),
 )
 
 SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)
