@@ -58,8 +58,8 @@ def add_reproduce_parser(subparsers: Any) -> argparse.ArgumentParser:
         type=int,
         default=10,
         metavar="N",
-        help="seeds of the comparison over seeds, 0 .. N-1 (default 10; 0 skips it: three "
-        "controllers in two regimes, 20 s each)",
+        help="seeds of the comparison over seeds, 0 .. N-1 (default 10; 0 skips it: every "
+        "controller of the comparison in two regimes, 20 s each)",
     )
     p.add_argument(
         "--jobs",

@@ -65,6 +65,20 @@ class ControllerSettings:
             block_of(merged, name, blocks[name])  # TypeError for a wrong dataclass
         object.__setattr__(self, "gains", MappingProxyType(merged))
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Picklable (the offline runs go to worker processes): the gains as a plain dict."""
+        return (
+            type(self),
+            (
+                dict(self.gains),
+                self.u_limit,
+                self.identifier_delay,
+                self.scheme,
+                self.start_ramp_s,
+                self.start_floor_v,
+            ),
+        )
+
     @classmethod
     def of(cls, **values: Any) -> ControllerSettings:
         """Settings from keywords: gains blocks by name (``kinematic=KinematicGains(...)``)
