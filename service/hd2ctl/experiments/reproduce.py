@@ -303,8 +303,6 @@ def machine_info() -> dict[str, Any]:
 SWEEP: Final = "delay_sweep"  # the name --only knows the sweep by
 
 
-
-
 def select_scenarios(plant: PlantParams, seed: int, only: Sequence[str] = ()) -> list[Scenario]:
     """The paper's scenarios on ``plant``, or those named in ``only`` (ValueError if unknown;
     ``delay_sweep`` and ``comparison_multiseed`` name the sweep and the comparison over
