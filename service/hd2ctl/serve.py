@@ -26,9 +26,12 @@ import time
 from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hd2ctl.config import ConfigError, ServiceConfig, env_settings, load_config, parse_address
+
+if TYPE_CHECKING:
+    from hd2ctl.api.client import ControlClient
 
 log = logging.getLogger("hd2ctl")
 
@@ -233,17 +236,22 @@ def is_loopback(host: str) -> bool:
 READY_WAIT_WARN_S = 5.0
 
 
-def _announce_ready(server: Any, service: Any, t0: float, done: threading.Event) -> None:
+def _announce_ready(server: Any, service: ControlClient, t0: float, done: threading.Event) -> None:
     """Log "ready" once HTTP listens and a start would be accepted (the control process's
     ``start_refusal`` is null: link OK with a sample received); say what it waits for when
     that takes READY_WAIT_WARN_S longer than HTTP."""
+    from hd2ctl.api.client import ControlProcessError
+
     warned = False
     http_up: float | None = None
     while not done.wait(0.02):
         if not server.started:
             continue
         http_up = time.monotonic() if http_up is None else http_up
-        refusal = service.status().get("start_refusal", "no status from the control process")
+        try:
+            refusal = service.status().start_refusal
+        except ControlProcessError:  # no snapshot from the control process yet
+            refusal = "no status from the control process"
         if refusal is None:
             sock = server.servers[0].sockets[0]
             host, port = sock.getsockname()[:2]

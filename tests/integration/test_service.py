@@ -489,3 +489,21 @@ def test_the_config_gains_table_is_what_the_service_starts_with(tmp_path: Path) 
     assert gains["kinematic"] == {"k_x": 4.0, "k_y": 35.0, "k_theta": 7.0}
     assert gains["delay"] == 2
     assert gains["ekf"]["p0"] == 100.0  # left out: the default
+
+
+def test_the_largest_reference_the_schema_allows_is_applied_and_answered(
+    rig: tuple[Emulator, Service],
+) -> None:
+    """10 000 points (the schema's maximum): the answer carries them, and the event of the
+    change, in one datagram over the socket pair (larger than a default socket buffer)."""
+    _, svc = rig
+    reset_to_idle(svc)
+    points = [[0.01 * i, 0.1, 0.0] for i in range(10_000)]
+    with svc.client() as c:
+        r = c.put("/api/reference", json={"mode": "piecewise_linear", "points": points})
+        assert r.status_code == 200, r.text[:200]
+        assert len(r.json()["points"]) == 10_000
+        assert len(c.get("/api/reference").json()["points"]) == 10_000
+        events = c.get("/api/events").json()
+        assert events[-1]["kind"] == "reference" and len(events[-1]["points"]) == 10_000
+    reset_to_idle(svc)

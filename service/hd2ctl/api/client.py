@@ -85,6 +85,9 @@ class ControlClient:
         self.T = config.service.period
         self.hub = FrameHub()
         self._sock, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        # requests up to MAX_DATAGRAM (runtime/ipc.py's SEND_BUFFER, repeated: the API
+        # process does not import the runtime)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 2 * MAX_DATAGRAM)
         self._proc = subprocess.Popen(
             [
                 sys.executable,

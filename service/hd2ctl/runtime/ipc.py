@@ -27,6 +27,15 @@ import socket
 from hd2ctl.messages import encode
 
 MAX_DATAGRAM = 1 << 20
+# an AF_UNIX datagram may be as large as its sender's buffer (net.core.wmem_default, 208 KiB
+# on Debian: an answer carrying a 10 000-point reference is larger); the kernel caps it at
+# net.core.wmem_max
+SEND_BUFFER = 2 * MAX_DATAGRAM
+
+
+def widen_send_buffer(sock: socket.socket) -> None:
+    """Let ``sock`` send datagrams up to MAX_DATAGRAM (as far as the kernel allows)."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
 
 
 class DatagramSender:
@@ -34,6 +43,7 @@ class DatagramSender:
 
     def __init__(self, sock: socket.socket) -> None:
         sock.setblocking(False)
+        widen_send_buffer(sock)
         self.sock = sock
         self.sent = 0
         self.dropped = 0
