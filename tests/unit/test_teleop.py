@@ -12,7 +12,10 @@ from typing import Any
 import pytest
 
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
-from hd2ctl.runtime.teleop import STOP_REASONS, DeadMan, TeleopCommand
+from hd2ctl.messages import TeleopCommand, TeleopEvent, decode, encode
+from hd2ctl.messages.teleop import STOP_REASONS
+from hd2ctl.messages.wire import DecodeError
+from hd2ctl.runtime.teleop import DeadMan
 
 T = 0.003
 TIMEOUT = 0.25
@@ -30,7 +33,7 @@ class Clock:
 class Rig:
     gen: ReferenceGenerator
     clock: Clock
-    events: list[dict[str, Any]]
+    events: list[TeleopEvent]
 
     def __iter__(self) -> Any:
         return iter((self.gen, self.clock, self.events))
@@ -41,7 +44,7 @@ def rig() -> Rig:
     clock = Clock()
     gen = ReferenceGenerator(T, ReferenceLimits())
     gen.teleop = DeadMan(TIMEOUT, clock)
-    events: list[dict[str, Any]] = []
+    events: list[TeleopEvent] = []
     gen.teleop.on_event = events.append
     gen.apply(ReferenceSetting(mode="teleop"))
     return Rig(gen, clock, events)
@@ -76,7 +79,7 @@ def test_commands_drive_the_reference_through_its_rate_limits(rig: Rig) -> None:
     assert out[0] == pytest.approx((1.0 * T, 4.0 * T))
     assert out[99][0] == pytest.approx(0.3)
     assert out[-1] == pytest.approx((0.3, 0.5))
-    assert events == [{"driver": "page#1"}]
+    assert events == [TeleopEvent(driver="page#1")]
     assert gen.teleop.trips == dict.fromkeys(("timeout", *STOP_REASONS), 0)
 
 
@@ -93,9 +96,9 @@ def test_silence_for_the_timeout_trips_the_dead_man_and_the_ramp_brings_it_to_ze
     # (0.3 m/s at 1 m/s^2): zero 0.55 s after the last command, to a tick
     assert t_zero - t_last == pytest.approx(TIMEOUT + 0.3, abs=2 * T)
     assert gen.teleop.trips["timeout"] == 1
-    (trip,) = [e for e in events if "trip" in e]
-    assert trip["trip"] == "timeout" and trip["v"] == 0.3 and trip["driver"] == "page#1"
-    assert TIMEOUT < trip["silence_s"] <= TIMEOUT + T
+    (trip,) = [e for e in events if e.trip is not None]
+    assert trip.trip == "timeout" and trip.v == 0.3 and trip.driver == "page#1"
+    assert trip.silence_s is not None and TIMEOUT < trip.silence_s <= TIMEOUT + T
 
 
 def test_commands_closer_than_the_timeout_never_trip_it(rig: Rig) -> None:
@@ -116,7 +119,7 @@ def test_a_stop_zeroes_the_command_at_once_and_counts_as_a_trip_when_it_was_movi
     assert out[0][0] == pytest.approx(0.3 - T)  # ramping down from the first tick
     assert out[-1] == (0.0, 0.0)
     assert gen.teleop.trips[reason] == 1
-    assert events[-1]["trip"] == reason
+    assert events[-1].trip == reason
     gen.teleop.offer(TeleopCommand("page#1", 0, stop=reason))  # at rest: not a trip
     ticks(gen, clock, 0.1)
     assert gen.teleop.trips[reason] == 1
@@ -127,7 +130,7 @@ def test_a_zero_command_going_quiet_is_no_trip(rig: Rig) -> None:
     drive(gen, clock, 0.5, 0.0)
     ticks(gen, clock, 1.0)
     assert gen.teleop.trips["timeout"] == 0 and not gen.teleop.live
-    assert [e for e in events if "trip" in e] == []
+    assert [e for e in events if e.trip is not None] == []
 
 
 def test_an_old_sequence_number_is_dropped_and_a_new_driver_starts_its_own(rig: Rig) -> None:
@@ -140,7 +143,7 @@ def test_an_old_sequence_number_is_dropped_and_a_new_driver_starts_its_own(rig: 
     assert dm.stale == 2
     dm.offer(TeleopCommand("page#2", 1, 0.2))  # a new driver numbers from wherever it likes
     assert dm.update() == (0.2, 0.0)
-    assert dm.session == "page#2" and events[-1] == {"driver": "page#2"}
+    assert dm.session == "page#2" and events[-1] == TeleopEvent(driver="page#2")
     # the old driver's stop (its socket closing late) does not stop the new one
     dm.offer(TeleopCommand("page#1", 0, stop="closed"))
     assert dm.update() == (0.2, 0.0)
@@ -174,9 +177,25 @@ def test_a_malformed_command_is_refused(kwargs: dict[str, Any], message: str) ->
         TeleopCommand(**{"session": "p", "seq": 1, **kwargs})
 
 
-def test_a_command_goes_through_json_unchanged() -> None:
+def test_a_command_goes_through_the_codec_unchanged() -> None:
     for c in (TeleopCommand("p#1", 7, 0.25, -0.5), TeleopCommand("p#1", 0, stop="hidden")):
-        assert TeleopCommand.from_json(c.to_json()) == c
+        assert decode(encode(c), TeleopCommand) == c
+
+
+@pytest.mark.parametrize(
+    ("wire", "message"),
+    [
+        (b'{"session": "p", "seq": -1}', "seq must be"),
+        (b'{"session": "p", "seq": 1, "stop": "bored"}', "stop reason must be one of"),
+        (b'{"session": "p", "seq": 1, "v": null}', "Expected `float`"),
+        (b'{"session": "p", "seq": 1, "speed": 1}', "unknown field"),
+    ],
+)
+def test_a_malformed_command_on_the_wire_is_refused_by_the_decoder(
+    wire: bytes, message: str
+) -> None:
+    with pytest.raises(DecodeError, match=message):
+        decode(wire, TeleopCommand)
 
 
 def test_the_dead_man_goes_on_while_the_robot_is_not_running(rig: Rig) -> None:

@@ -39,7 +39,9 @@ from hd2ctl.api.schemas import (
     error_loc_msg,
 )
 from hd2ctl.config import ServiceConfig
-from hd2ctl.runtime.teleop import SEND_RATE_HZ, TeleopCommand
+from hd2ctl.messages import Status, TeleopCommand
+from hd2ctl.messages.teleop import SEND_RATE_HZ
+from hd2ctl.messages.wire import to_builtins
 
 _NAME = re.compile(r"[^A-Za-z0-9 _.\-]")
 
@@ -49,7 +51,7 @@ class TeleopHandle(Protocol):
 
     def teleop(self, command: TeleopCommand) -> None: ...
 
-    def status(self) -> dict[str, Any]: ...
+    def status(self) -> Status: ...
 
 
 @dataclass(eq=False)
@@ -190,7 +192,7 @@ def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
             "rate_hz": SEND_RATE_HZ,
             "timeout_s": ref.teleop_timeout,
             "late": desk.late,
-            "dead_man": service.status().get("teleop"),
+            "dead_man": to_builtins(service.status().teleop),
         }
 
     @router.websocket("/ws/teleop")

@@ -58,8 +58,8 @@ def add_reproduce_parser(subparsers: Any) -> argparse.ArgumentParser:
         type=int,
         default=10,
         metavar="N",
-        help="seeds of the comparison over seeds, 0 .. N-1 (default 10; 0 skips it: three "
-        "controllers in two regimes, 20 s each)",
+        help="seeds of the comparison over seeds, 0 .. N-1 (default 10; 0 skips it: every "
+        "controller of the comparison in two regimes, 20 s each)",
     )
     p.add_argument(
         "--jobs",
@@ -77,7 +77,8 @@ def _error(message: str) -> int:
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
-    from hd2ctl.experiments.reproduce import format_summary, reproduce, select_scenarios
+    from hd2ctl.experiments.report import format_summary
+    from hd2ctl.experiments.reproduce import reproduce, select_scenarios
     from hd2ctl.robot.plant import PlantConfigError, PlantParams
 
     plant = PlantParams()

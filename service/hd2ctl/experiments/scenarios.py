@@ -13,6 +13,7 @@ import numpy as np
 from hd2ctl.control.gains import (
     InverseOptimalGains,
     KinematicGains,
+    PiSpeedGains,
     SuperTwistingGains,
     SuperTwistingKinematicGains,
 )
@@ -28,7 +29,7 @@ from hd2ctl.robot.plant import ParameterChange, PlantParams, SensorModel
 # as the grid best 1 / 12.5 wins only after its start: from rest on the simulation profile it
 # is 7.8 mm / 4.1 mm / 15 mrad off over 1-10 s against 3.2 um / 3.7 um / 10 urad, and it
 # settles after about 5 s (the objective is scored from 3 s; docs/results.md, "Tuning").
-TUNED = ControllerSettings(
+TUNED = ControllerSettings.of(
     kinematic=KinematicGains(k_x=5.0, k_y=40.0, k_theta=8.0),
     inverse_optimal=InverseOptimalGains(
         P_v=1e7 * np.eye(2), R_v=np.eye(2), P_i=1e6 * np.eye(2), R_i=np.eye(2)
@@ -38,9 +39,9 @@ TUNED = ControllerSettings(
     super_twisting_kinematic=SuperTwistingKinematicGains(
         k1_v=0.025, k2_v=0.00625, k1_w=0.125, k2_w=0.03125, k_lat=10.0
     ),
+    pi_speed=PiSpeedGains(kp=16.0, ki=1280.0),
 )
-TUNED_REALTIME = replace(
-    TUNED,
+TUNED_REALTIME = TUNED.with_gains(
     inverse_optimal=InverseOptimalGains(
         P_v=1e6 * np.eye(2), R_v=np.eye(2), P_i=1e3 * np.eye(2), R_i=np.eye(2)
     ),
@@ -48,6 +49,7 @@ TUNED_REALTIME = replace(
     super_twisting_kinematic=SuperTwistingKinematicGains(
         k1_v=0.1, k2_v=0.00625, k1_w=0.5, k2_w=0.03125, k_lat=10.0
     ),
+    pi_speed=PiSpeedGains(kp=4.0, ki=320.0),
 )
 
 SIMULATION_PROFILE = Sinusoid()  # v = 0.4 + 0.1 sin(0.3 t), omega = 0.3 sin(0.5 t)

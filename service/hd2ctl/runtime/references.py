@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 from hd2ctl.control.path import NO_PATH, PathFollower, PathLimits, PathSpec
 from hd2ctl.control.reference import (
@@ -25,6 +24,7 @@ from hd2ctl.control.reference import (
     ReferenceRobot,
     VelocityProfile,
 )
+from hd2ctl.messages.state import PathProgress
 from hd2ctl.runtime.teleop import DEFAULT_TIMEOUT, DeadMan
 from hd2ctl.types import FloatArray, Reference
 
@@ -123,9 +123,9 @@ class ReferenceGenerator:
         if self.path is not None:
             self.path = self._follower(self.path.spec)
 
-    def path_progress(self) -> dict[str, Any]:
-        """Where the reference is along its path (all keys inactive when there is none)."""
-        return dict(NO_PATH) if self.path is None else self.path.progress()
+    def path_progress(self) -> PathProgress:
+        """Where the reference is along its path (inactive when there is none)."""
+        return PathProgress(**(NO_PATH if self.path is None else self.path.progress()))
 
     def hold(self) -> Reference:
         """The reference while not running: where the robot is told to stay."""

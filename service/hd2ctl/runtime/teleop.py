@@ -26,58 +26,18 @@ from __future__ import annotations
 import math
 import queue
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import Any, Final
+from collections.abc import Callable
 
-STOP_REASONS: Final = ("closed", "hidden", "takeover", "released")
-TRIP_REASONS: Final = ("timeout", *STOP_REASONS)
-DEFAULT_TIMEOUT: Final = 0.25  # s
-SEND_RATE_HZ: Final = 20  # how often a page sends while it holds the teleop
-MAX_SEQ: Final = 2**53  # a JSON number stays exact below it
+from hd2ctl.messages.teleop import (
+    DEFAULT_TIMEOUT,
+    TRIP_REASONS,
+    TeleopCommand,
+    TeleopEvent,
+    TeleopFigures,
+    TeleopTrips,
+)
 
-
-@dataclass(frozen=True, slots=True)
-class TeleopCommand:
-    """One message of the driver: (v m/s, omega rad/s) numbered ``seq`` within ``session``
-    (the page's socket), or a stop with its reason (v = omega = 0)."""
-
-    session: str
-    seq: int
-    v: float = 0.0
-    omega: float = 0.0
-    stop: str | None = None
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.v) and math.isfinite(self.omega)):
-            raise ValueError(f"teleop (v, omega) must be finite, got ({self.v}, {self.omega})")
-        if not 0 <= self.seq < MAX_SEQ:
-            raise ValueError(f"teleop seq must be in [0, 2^53), got {self.seq}")
-        if self.stop is not None:
-            if self.stop not in STOP_REASONS:
-                raise ValueError(f"teleop stop reason must be one of {STOP_REASONS}")
-            if self.v or self.omega:
-                raise ValueError("a teleop stop carries v = omega = 0")
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "session": self.session,
-            "seq": self.seq,
-            "v": self.v,
-            "omega": self.omega,
-            "stop": self.stop,
-        }
-
-    @staticmethod
-    def from_json(d: Mapping[str, Any]) -> TeleopCommand:
-        stop = d.get("stop")
-        return TeleopCommand(
-            session=str(d["session"]),
-            seq=int(d["seq"]),
-            v=float(d.get("v", 0.0)),
-            omega=float(d.get("omega", 0.0)),
-            stop=None if stop is None else str(stop),
-        )
+__all__ = ["DEFAULT_TIMEOUT", "DeadMan", "TeleopCommand"]
 
 
 class DeadMan:
@@ -100,7 +60,7 @@ class DeadMan:
         self.trips: dict[str, int] = dict.fromkeys(TRIP_REASONS, 0)
         self.commands = 0  # drive commands taken
         self.stale = 0  # commands dropped: their seq not newer than the one in force
-        self.on_event: Callable[[dict[str, Any]], None] | None = None
+        self.on_event: Callable[[TeleopEvent], None] | None = None
 
     def offer(self, command: TeleopCommand) -> None:
         """Queue a command with its arrival time (any thread)."""
@@ -120,19 +80,19 @@ class DeadMan:
                 self._zero("timeout", silence_s=round(silence, 4))
         return self.v, self.omega
 
-    def snapshot(self) -> dict[str, Any]:
-        """JSON-ready figures (the status snapshot's ``teleop``)."""
-        return {
-            "timeout_s": self.timeout,
-            "driver": self.session,
-            "seq": self.seq,
-            "live": self.live,
-            "v": self.v,
-            "omega": self.omega,
-            "commands": self.commands,
-            "stale": self.stale,
-            "trips": dict(self.trips),
-        }
+    def snapshot(self) -> TeleopFigures:
+        """The status snapshot's ``teleop``."""
+        return TeleopFigures(
+            timeout_s=self.timeout,
+            driver=self.session,
+            seq=self.seq,
+            live=self.live,
+            v=self.v,
+            omega=self.omega,
+            commands=self.commands,
+            stale=self.stale,
+            trips=TeleopTrips(**self.trips),
+        )
 
     def _take(self, command: TeleopCommand, at: float) -> None:
         if command.stop is not None:
@@ -141,7 +101,7 @@ class DeadMan:
             return
         if command.session != self.session:
             self.session, self.seq = command.session, -1
-            self._emit({"driver": command.session})
+            self._emit(TeleopEvent(driver=command.session))
         if command.seq <= self.seq:
             self.stale += 1
             return
@@ -151,23 +111,23 @@ class DeadMan:
         self.live = True
         self.commands += 1
 
-    def _zero(self, reason: str, **detail: Any) -> None:
+    def _zero(self, reason: str, silence_s: float | None = None) -> None:
         moving = bool(self.v or self.omega)
         if moving:
             self.trips[reason] += 1
             self._emit(
-                {
-                    "trip": reason,
-                    "driver": self.session,
-                    "seq": self.seq,
-                    "v": self.v,
-                    "omega": self.omega,
-                    **detail,
-                }
+                TeleopEvent(
+                    driver=self.session,
+                    trip=reason,
+                    seq=self.seq,
+                    v=self.v,
+                    omega=self.omega,
+                    silence_s=silence_s,
+                )
             )
         self.v = self.omega = 0.0
         self.live = False
 
-    def _emit(self, detail: dict[str, Any]) -> None:
+    def _emit(self, event: TeleopEvent) -> None:
         if self.on_event is not None:
-            self.on_event(detail)
+            self.on_event(event)

@@ -26,15 +26,33 @@ import threading
 import time
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
 
-from hd2ctl.config import ServiceConfig, parse_address
-from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender, decode_request, dumps
-from hd2ctl.runtime.recording import RecordingFeed
-from hd2ctl.runtime.safety import TransitionRefusedError
-from hd2ctl.runtime.service import ControlService, Event, RequestRefusedError
-from hd2ctl.runtime.telemetry import drain
-from hd2ctl.runtime.teleop import TeleopCommand
+import msgspec
+
+from hd2ctl.config import ServiceConfig, config_json_schema, parse_address
+from hd2ctl.messages import (
+    Applied,
+    Event,
+    Frame,
+    GainsState,
+    Ready,
+    ReferenceState,
+    Rejected,
+    RequestError,
+    RequestMessage,
+    Shutdown,
+    Snapshot,
+    Status,
+    Teleop,
+    ToControl,
+    encode,
+)
+from hd2ctl.messages.wire import DecodeError, union_decoder
+from hd2ctl.runtime.factory import build_link
+from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
+from hd2ctl.runtime.queues import drain
+from hd2ctl.runtime.recording import RecordingSwitch
+from hd2ctl.runtime.service import ControlService, Outcome
 
 log = logging.getLogger("hd2ctl.worker")
 
@@ -42,40 +60,40 @@ SNAPSHOT_PERIOD_S = 0.1
 
 
 class _FrameSink:
-    """Hands every frame to the API process in batches, and to the recording, off the loop
-    thread.
+    """The one frame pipeline: every frame to the API process in batches and, with every
+    event, to the recording, off the loop thread.
 
     The loop thread only puts the frame (or event) on a queue (:meth:`tick`, :meth:`event`,
-    never block). A thread of its own looks at the queue every ``POLL_S``, JSON-encodes each
+    never block). A thread of its own looks at the queue every ``POLL_S``, encodes each
     frame once and sends what is there as ``{"type": "frames", "frames": [...]}`` datagrams of
     at most ``BATCH`` frames, without blocking: a datagram the API process has no room for is
     dropped and its frames counted in :attr:`dropped`. The same bytes go to the recording
-    (``recording``), with the events, in the loop's order: the recorder does not encode the
-    frame a second time. Encoding in the loop thread cost about a tenth of the control
-    process's CPU at 1 ms (py-spy), on the tick's own time; polling rather than a blocking
-    get() keeps this thread from being woken, and handed the GIL, on every tick.
+    (``recording``, runtime/recording.py), with the events, in the loop's order: the state
+    events open and close its files, and the recorder writes the bytes as they are (its
+    writer thread is the only other one a frame passes on its way to the disk). Encoding in
+    the loop thread cost about a tenth of the control process's CPU at 1 ms (py-spy), on the
+    tick's own time; polling rather than a blocking get() keeps this thread from being
+    woken, and handed the GIL, on every tick.
     """
 
     POLL_S = 0.005
     BATCH = 16
 
-    def __init__(self, sender: DatagramSender, recording: RecordingFeed | None = None) -> None:
+    def __init__(self, sender: DatagramSender, recording: RecordingSwitch | None = None) -> None:
         self._sender = sender
         self._recording = recording
-        self._queue: queue.SimpleQueue[tuple[dict[str, Any] | None, Event | None]] = (
-            queue.SimpleQueue()
-        )
+        self._queue: queue.SimpleQueue[Frame | Event] = queue.SimpleQueue()
         self._stop = threading.Event()
         self.dropped = 0
         self._thread = threading.Thread(target=self._main, name="hd2ctl-frames", daemon=True)
         self._thread.start()
 
-    def tick(self, frame: dict[str, Any]) -> None:
-        self._queue.put((frame, None))
+    def tick(self, frame: Frame) -> None:
+        self._queue.put(frame)
 
     def event(self, event: Event) -> None:
         if self._recording is not None:  # the API process gets events in the snapshots
-            self._queue.put((None, event))
+            self._queue.put(event)
 
     def close(self) -> None:
         """Send what is queued, then stop the thread."""
@@ -92,14 +110,15 @@ class _FrameSink:
     def _flush(self) -> None:
         batch: list[bytes] = []
         recording = self._recording
-        for frame, event in drain(self._queue):  # polled (telemetry.drain), not woken per tick
-            if frame is None:
-                if recording is not None and event is not None:
-                    recording.event(event)
+        for item in drain(self._queue):  # polled (telemetry.drain), not woken per tick
+            if isinstance(item, Event):
+                if recording is not None:
+                    recording.event(item)
                 continue
-            # one dumps per frame, not one for the batch: the C encoder holds the GIL for the
-            # whole call, so this lets the loop thread in between frames (about 20 us each)
-            data = dumps(frame)
+            # one encode per frame, not one for the batch: the C encoder holds the GIL for the
+            # whole call, so this lets the loop thread in between frames
+            data = encode(item)
+            frame = item
             if recording is not None:
                 recording.tick(frame, data)
             batch.append(data)
@@ -115,75 +134,69 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
-def encode_events(events: list[Event]) -> list[dict[str, Any]]:
-    return [{"t": e.t, "kind": e.kind, "seq": e.seq, "detail": e.detail} for e in events]
+def _stamped(status: Status, frames: _FrameSink, feed: RecordingSwitch | None) -> Status:
+    """The status with what only the control process knows: the recording in progress,
+    the frames the API process had no room for, this process's pid."""
+    return msgspec.structs.replace(
+        status,
+        recording_id=None if feed is None else feed.current_id,
+        ipc_dropped=frames.dropped,
+        control_pid=os.getpid(),
+    )
 
 
 def _reply(
     service: ControlService,
     sender: DatagramSender,
+    frames: _FrameSink,
+    feed: RecordingSwitch | None,
     request_id: int,
     events_after: int,
-    fut: Future[Any],
+    fut: Future[Outcome],
 ) -> None:
     """Send the loop's answer to one request (called in the loop thread: never blocks),
     with the events the API process has not seen (``seq > events_after``, at most 100): the
     request's own among them, so GET /api/events shows an applied change once its reply is
     in."""
-    events = encode_events([e for e in service.events[-100:] if e.seq > events_after])
+    events = tuple(e for e in service.events[-100:] if e.seq > events_after)
     exc = fut.exception()
     if exc is None:
+        result = fut.result()
         sender.send(
-            {
-                "type": "reply",
-                "id": request_id,
-                "ok": True,
-                "result": fut.result(),
-                "applied": service.applied,
-                "events": events,
-            }
+            Applied(
+                id=request_id,
+                applied=service.applied,
+                status=_stamped(result, frames, feed) if isinstance(result, Status) else None,
+                reference=result if isinstance(result, ReferenceState) else None,
+                gains=result if isinstance(result, GainsState) else None,
+                events=events,
+            )
         )
         return
-    kind = "refused" if isinstance(exc, TransitionRefusedError | RequestRefusedError) else "invalid"
-    if not isinstance(exc, ValueError | TransitionRefusedError | RequestRefusedError):
-        kind = "error"
-    sender.send(
-        {
-            "type": "reply",
-            "id": request_id,
-            "ok": False,
-            "error": str(exc),
-            "kind": kind,
-            "events": events,
-        }
-    )
+    kind = exc.kind if isinstance(exc, RequestError) else "failed"
+    sender.send(Rejected(id=request_id, kind=kind, error=str(exc), events=events))
 
 
 def _snapshots(
     service: ControlService,
     sender: DatagramSender,
     frames: _FrameSink,
-    feed: RecordingFeed | None,
+    feed: RecordingSwitch | None,
     stop: threading.Event,
 ) -> None:
     while not stop.wait(SNAPSHOT_PERIOD_S):
         applied = service.applied  # first: every part read below is at least this new
-        new = encode_events(service.events[-100:])
-        status = dict(service.status())
-        status["recording_id"] = None if feed is None else feed.current_id
-        status["ipc_dropped"] = frames.dropped  # frames the API process had no room for
-        status["control_pid"] = os.getpid()
+        events = service.events[-100:]
         sender.send(
-            {
-                "type": "snapshot",
-                "applied": applied,
-                "status": status,
-                "link": service.link_stats(),
-                "loop": service.loop_stats().as_dict(),
-                "gains": service.gains(),
-                "reference": service.reference_state(),
-                "events": new,
-            }
+            Snapshot(
+                applied=applied,
+                status=_stamped(service.status(), frames, feed),
+                link=service.link_stats(),
+                loop=service.loop_stats().message(),
+                gains=service.gains(),
+                reference=service.reference_state(),
+                events=events,
+            )
         )
 
 
@@ -208,11 +221,14 @@ def run_worker(
     gone (``api_pid`` is no longer this process's parent)."""
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
-    service = ControlService(config, robot)
+    service = ControlService(config, build_link(config, robot))
     feed = None
     if config.service.record:
-        feed = RecordingFeed(
-            Path(config.service.record_dir), config.public(), t0_unix_ns=service.t0_unix_ns
+        feed = RecordingSwitch(
+            Path(config.service.record_dir),
+            config.public(),
+            t0_unix_ns=service.t0_unix_ns,
+            config_schema=config_json_schema(),
         )
     frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
     service.attach(frames)
@@ -224,7 +240,7 @@ def run_worker(
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)  # Ctrl-C reaches the whole group: stop cleanly
     service.start()
-    sender.send({"type": "ready", "link_address": service.status().get("link_address")})
+    sender.send(Ready(service.status().link_address))
     reporter = threading.Thread(
         target=_snapshots,
         args=(service, sender, frames, feed, stopping),
@@ -233,6 +249,7 @@ def run_worker(
     )
     reporter.start()
     sock.settimeout(0.2)
+    read = union_decoder(ToControl)
     try:
         while not stopping.is_set():
             try:
@@ -253,36 +270,19 @@ def run_worker(
             if not data:
                 break  # the API process closed its end
             try:
-                msg = json.loads(data)
-            except ValueError:
+                msg = read(data)
+            except DecodeError as exc:
+                _reject_undecodable(sender, data, exc)
                 continue
-            if msg.get("type") == "shutdown":
+            if isinstance(msg, Shutdown):
                 break
-            if msg.get("type") == "teleop":  # a driver's command: no reply (dead-man's input)
-                try:
-                    service.teleop(TeleopCommand.from_json(msg["command"]))
-                except (ValueError, TypeError, KeyError) as exc:
-                    log.warning("teleop command dropped: %s", exc)
+            if isinstance(msg, Teleop):  # a driver's command: no reply (dead-man's input)
+                service.teleop(msg.command)
                 continue
-            if msg.get("type") != "request":
+            if not isinstance(msg, RequestMessage):
                 continue
-            request_id = int(msg.get("id", -1))
-            try:
-                request = decode_request(msg["request"])
-            except (ValueError, TypeError, KeyError) as exc:
-                sender.send(
-                    {
-                        "type": "reply",
-                        "id": request_id,
-                        "ok": False,
-                        "error": str(exc),
-                        "kind": "invalid",
-                    }
-                )
-                continue
-            events_after = int(msg.get("events_after", -1))
-            service.submit(request).add_done_callback(
-                functools.partial(_reply, service, sender, request_id, events_after)
+            service.submit(msg.request).add_done_callback(
+                functools.partial(_reply, service, sender, frames, feed, msg.id, msg.events_after)
             )
     finally:
         stopping.set()
@@ -292,6 +292,20 @@ def run_worker(
             feed.close()
         log.info("control process stopped")
     return 0
+
+
+def _reject_undecodable(sender: DatagramSender, data: bytes, exc: DecodeError) -> None:
+    """A datagram that is not a message of the set: answered as an invalid request when
+    its id can be read, else dropped (logged)."""
+    try:
+        loose = msgspec.json.decode(data)
+    except DecodeError:
+        loose = None
+    request_id = loose.get("id") if isinstance(loose, dict) else None
+    if isinstance(request_id, int) and not isinstance(request_id, bool):
+        sender.send(Rejected(id=request_id, kind="invalid", error=str(exc)))
+    else:
+        log.warning("dropped a datagram that is not a message: %s", exc)
 
 
 def main(argv: list[str] | None = None) -> int:
