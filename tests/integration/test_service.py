@@ -17,6 +17,7 @@ import pytest
 import websockets
 
 import bounds
+from hd2ctl.api.schemas import MAX_REFERENCE_POINTS
 from support import Emulator, Service, emulator, service, start_running
 
 pytestmark = pytest.mark.integration
@@ -494,16 +495,24 @@ def test_the_config_gains_table_is_what_the_service_starts_with(tmp_path: Path) 
 def test_the_largest_reference_the_schema_allows_is_applied_and_answered(
     rig: tuple[Emulator, Service],
 ) -> None:
-    """10 000 points (the schema's maximum): the answer carries them, and the event of the
-    change, in one datagram over the socket pair (larger than a default socket buffer)."""
+    """The schema's maximum of points: the answer carries them, and the event of the change,
+    in one datagram over the socket pair."""
     _, svc = rig
     reset_to_idle(svc)
-    points = [[0.01 * i, 0.1, 0.0] for i in range(10_000)]
+    n = MAX_REFERENCE_POINTS
+    points = [[0.01 * i, 0.1, 0.0] for i in range(n)]
     with svc.client() as c:
         r = c.put("/api/reference", json={"mode": "piecewise_linear", "points": points})
         assert r.status_code == 200, r.text[:200]
-        assert len(r.json()["points"]) == 10_000
-        assert len(c.get("/api/reference").json()["points"]) == 10_000
+        assert len(r.json()["points"]) == n
+        assert len(c.get("/api/reference").json()["points"]) == n
         events = c.get("/api/events").json()
-        assert events[-1]["kind"] == "reference" and len(events[-1]["points"]) == 10_000
+        assert events[-1]["kind"] == "reference" and len(events[-1]["points"]) == n
+        too_many = c.put(
+            "/api/reference", json={"mode": "piecewise_linear", "points": [*points, points[-1]]}
+        )
+        assert too_many.status_code == 422 and too_many.json()["detail"][0]["loc"] == [
+            "body",
+            "points",
+        ]
     reset_to_idle(svc)

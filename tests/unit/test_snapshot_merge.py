@@ -9,9 +9,9 @@ from hd2ctl.messages import (
     GainsState,
     Geometry,
     LoopFigures,
+    PathProgress,
     ReferenceLimits,
     ReferenceState,
-    PathProgress,
     Snapshot,
     Status,
 )

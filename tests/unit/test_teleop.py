@@ -11,10 +11,10 @@ from typing import Any
 
 import pytest
 
-from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
 from hd2ctl.messages import TeleopCommand, TeleopEvent, decode, encode
 from hd2ctl.messages.teleop import STOP_REASONS
 from hd2ctl.messages.wire import DecodeError
+from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits, ReferenceSetting
 from hd2ctl.runtime.teleop import DeadMan
 
 T = 0.003

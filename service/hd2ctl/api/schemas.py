@@ -15,7 +15,7 @@ import copy
 import math
 from collections.abc import Mapping
 from itertools import pairwise
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import (
     BaseModel,
@@ -85,14 +85,19 @@ class ProfileReference(_Model):
     profile: ProfileName
 
 
+# at most 1,000: the control process echoes the points in its 10 Hz snapshots, and 10,000
+# stalled it past the API's 2 s request timeout (503; 4,096 cost 38 missed deadlines)
+MAX_REFERENCE_POINTS: Final = 1_000
+
+
 class PiecewiseLinearReference(_Model):
     """(t, v, omega) points, times non-decreasing, linear in between, the last one held."""
 
     mode: Literal["piecewise_linear"]
-    # at most 1,000: the control process echoes the points in its 10 Hz snapshots, and 10,000
-    # stalled it past the API's 2 s request timeout (503; 4,096 cost 38 missed deadlines)
     points: list[tuple[Time, Speed, TurnRate]] = Field(
-        min_length=1, max_length=1_000, description="(t s, v m/s, omega rad/s), t non-decreasing"
+        min_length=1,
+        max_length=MAX_REFERENCE_POINTS,
+        description="(t s, v m/s, omega rad/s), t non-decreasing",
     )
 
     @model_validator(mode="after")
