@@ -45,6 +45,8 @@ from hd2ctl.api.bodies import (
 from hd2ctl.api.client import ControlProcessError, Outcome
 from hd2ctl.api.hub import FrameHub
 from hd2ctl.api.metrics import render_metrics
+from hd2ctl.api.responses import MessageResponse as _Message
+from hd2ctl.api.responses import json_response as _json_response
 from hd2ctl.api.schemas import (
     REFERENCE,
     ConstantReference,
@@ -77,6 +79,7 @@ from hd2ctl.messages import (
     SetReference,
     Status,
     TeleopCommand,
+    TeleopInfo,
     WsAck,
     WsFrames,
     WsHello,
@@ -173,13 +176,6 @@ class _NoRecordings:
         raise KeyError(recording_id)
 
 
-class _Message(JSONResponse):
-    """A message of the set as the response body, through its codec (the NaN rule)."""
-
-    def render(self, content: object) -> bytes:
-        return encode(content)
-
-
 # the response bodies' schemas, from the message set (OpenAPI components)
 _RESPONSES: dict[str, object] = {
     "Status": Status,
@@ -189,12 +185,8 @@ _RESPONSES: dict[str, object] = {
     "LoopFigures": LoopFigures,
     "RecordingEntry": RecordingEntry,
     "Controllers": Controllers,
+    "TeleopInfo": TeleopInfo,
 }
-
-
-def _json_response(name: str) -> dict[int | str, dict[str, Any]]:
-    ref = {"$ref": f"#/components/schemas/{name}"}
-    return {200: {"content": {"application/json": {"schema": ref}}}}
 
 
 def create_app(

@@ -25,12 +25,13 @@ import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 from urllib.parse import urlsplit
 
 from fastapi import APIRouter, WebSocket
 from pydantic import ValidationError
 
+from hd2ctl.api.responses import MessageResponse, json_response
 from hd2ctl.api.schemas import (
     TELEOP_MESSAGE,
     TeleopClaim,
@@ -39,9 +40,17 @@ from hd2ctl.api.schemas import (
     error_loc_msg,
 )
 from hd2ctl.config import ServiceConfig
-from hd2ctl.messages import Status, TeleopCommand
-from hd2ctl.messages.teleop import SEND_RATE_HZ
-from hd2ctl.messages.wire import to_builtins
+from hd2ctl.messages import Status, TeleopCommand, encode
+from hd2ctl.messages.teleop import (
+    SEND_RATE_HZ,
+    TeleopError,
+    TeleopHello,
+    TeleopHolder,
+    TeleopInfo,
+    TeleopLimits,
+    TeleopLost,
+    TeleopToPage,
+)
 
 _NAME = re.compile(r"[^A-Za-z0-9 _.\-]")
 
@@ -59,7 +68,7 @@ class _Page:
     """One open /ws/teleop socket."""
 
     session: str  # "name#n": how the other pages and the events name it
-    outbox: asyncio.Queue[dict[str, Any]] = field(default_factory=asyncio.Queue)
+    outbox: asyncio.Queue[TeleopToPage] = field(default_factory=asyncio.Queue)
     # the least (arrival - sent) of its commands that said when they were sent, s: the
     # offset of its clock plus the fastest delivery (a command later than that by more than
     # the dead-man's timeout is a backlog, dropped)
@@ -126,9 +135,9 @@ class TeleopDesk:
             return True
         return False
 
-    def state(self, page: _Page) -> dict[str, Any]:
+    def state(self, page: _Page) -> TeleopHolder:
         holder = None if self.holder is None else self.holder.session
-        return {"type": "holder", "holder": holder, "you": self.holder is page}
+        return TeleopHolder(holder=holder, you=self.holder is page)
 
     def _claim(self, page: _Page, claim: TeleopClaim) -> None:
         if self._token and not hmac.compare_digest(
@@ -149,7 +158,7 @@ class TeleopDesk:
             return
         if old is not None:
             self._stop(old, "takeover")
-            old.outbox.put_nowait({"type": "lost", "by": page.session})
+            old.outbox.put_nowait(TeleopLost(by=page.session))
         self._set_holder(page)
 
     def _stop(self, page: _Page, reason: str) -> None:
@@ -162,7 +171,7 @@ class TeleopDesk:
 
     @staticmethod
     def error(page: _Page, loc: list[str | int], msg: str, seq: int | None = None) -> None:
-        page.outbox.put_nowait({"type": "error", "loc": loc, "msg": msg, "seq": seq})
+        page.outbox.put_nowait(TeleopError(loc=tuple(loc), msg=msg, seq=seq))
 
 
 def same_origin(origin: str | None, host: str | None, allowed: tuple[str, ...]) -> bool:
@@ -182,18 +191,25 @@ def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
     limits = {"v_max": ref.v_max, "omega_max": ref.omega_max}
     router = APIRouter()
 
-    @router.get("/api/teleop", tags=["reference"])
-    async def get_teleop() -> dict[str, Any]:
+    @router.get(
+        "/api/teleop",
+        tags=["reference"],
+        response_class=MessageResponse,
+        responses=json_response("TeleopInfo"),
+    )
+    async def get_teleop() -> MessageResponse:
         """Who holds the teleop (null: nobody), the pages connected, the dead-man's figures
         from the control process."""
-        return {
-            "holder": None if desk.holder is None else desk.holder.session,
-            "pages": len(desk.pages),
-            "rate_hz": SEND_RATE_HZ,
-            "timeout_s": ref.teleop_timeout,
-            "late": desk.late,
-            "dead_man": to_builtins(service.status().teleop),
-        }
+        return MessageResponse(
+            TeleopInfo(
+                holder=None if desk.holder is None else desk.holder.session,
+                pages=len(desk.pages),
+                rate_hz=SEND_RATE_HZ,
+                timeout_s=ref.teleop_timeout,
+                late=desk.late,
+                dead_man=service.status().teleop,
+            )
+        )
 
     @router.websocket("/ws/teleop")
     async def ws_teleop(ws: WebSocket) -> None:
@@ -206,16 +222,17 @@ def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
         await ws.accept()
         name = _NAME.sub("", ws.query_params.get("name", "client"))[:32] or "client"
         page = desk.join(name)
+        holder = desk.state(page)
         page.outbox.put_nowait(
-            {
-                "type": "hello",
-                "session": page.session,
-                "rate_hz": SEND_RATE_HZ,
-                "timeout_s": ref.teleop_timeout,
-                "limits": limits,
-                "token_required": bool(config.service.token),
-                **{k: v for k, v in desk.state(page).items() if k != "type"},
-            }
+            TeleopHello(
+                session=page.session,
+                rate_hz=SEND_RATE_HZ,
+                timeout_s=ref.teleop_timeout,
+                limits=TeleopLimits(ref.v_max, ref.omega_max),
+                token_required=bool(config.service.token),
+                holder=holder.holder,
+                you=holder.you,
+            )
         )
         sender = asyncio.create_task(_send_all(ws, page))
         sender.add_done_callback(lambda t: t.cancelled() or t.exception())
@@ -231,7 +248,7 @@ def teleop_router(service: TeleopHandle, config: ServiceConfig) -> APIRouter:
 async def _send_all(ws: WebSocket, page: _Page) -> None:
     while True:
         message = await page.outbox.get()
-        await ws.send_text(json.dumps(message))
+        await ws.send_text(encode(message).decode())
 
 
 async def _receive_all(

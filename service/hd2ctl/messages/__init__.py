@@ -54,7 +54,7 @@ from hd2ctl.messages.state import (
     StageFigures,
     Status,
 )
-from hd2ctl.messages.teleop import TeleopCommand, TeleopEvent, TeleopFigures
+from hd2ctl.messages.teleop import TeleopCommand, TeleopEvent, TeleopFigures, TeleopInfo
 from hd2ctl.messages.wire import decode, decoder, encode, json_schema
 
 __all__ = [
@@ -101,6 +101,7 @@ __all__ = [
     "TeleopCommand",
     "TeleopEvent",
     "TeleopFigures",
+    "TeleopInfo",
     "ToControl",
     "WsAck",
     "WsFrames",

@@ -20,8 +20,15 @@ __all__ = [
     "STOP_REASONS",
     "TRIP_REASONS",
     "TeleopCommand",
+    "TeleopError",
     "TeleopEvent",
     "TeleopFigures",
+    "TeleopHello",
+    "TeleopHolder",
+    "TeleopInfo",
+    "TeleopLimits",
+    "TeleopLost",
+    "TeleopToPage",
     "TeleopTrips",
 ]
 
@@ -89,3 +96,65 @@ class TeleopEvent(Struct, frozen=True, kw_only=True, omit_defaults=True):
     v: float | None = None
     omega: float | None = None
     silence_s: float | None = None
+
+
+# --- /ws/teleop: what the API process tells a page (api/teleop.py; docs/api.md, "Teleop") ----
+class TeleopLimits(Struct, frozen=True, forbid_unknown_fields=True):
+    """What a driver may ask: |v| <= v_max m/s, |omega| <= omega_max rad/s."""
+
+    v_max: float
+    omega_max: float
+
+
+class _ToPage(Struct, frozen=True, forbid_unknown_fields=True, tag_field="type"):
+    pass
+
+
+class TeleopHello(_ToPage, frozen=True, tag="hello", kw_only=True):
+    """The first message on a socket: its session name, the rate to send at, the dead-man's
+    timeout, the limits, whether claiming needs the token, and who holds the teleop."""
+
+    session: str
+    rate_hz: int
+    timeout_s: float
+    limits: TeleopLimits
+    token_required: bool
+    holder: str | None
+    you: bool
+
+
+class TeleopHolder(_ToPage, frozen=True, tag="holder", kw_only=True):
+    """Who holds the teleop now (None: nobody), and whether it is this page."""
+
+    holder: str | None
+    you: bool
+
+
+class TeleopLost(_ToPage, frozen=True, tag="lost", kw_only=True):
+    """This page held the teleop and ``by`` took it over."""
+
+    by: str
+
+
+class TeleopError(_ToPage, frozen=True, tag="error", kw_only=True):
+    """A message refused: ``loc`` names the field, ``msg`` the bound; ``seq`` the message's."""
+
+    loc: tuple[str | int, ...]
+    msg: str
+    seq: int | None = None
+
+
+TeleopToPage = TeleopHello | TeleopHolder | TeleopLost | TeleopError
+
+
+class TeleopInfo(Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """GET /api/teleop: who holds the teleop (None: nobody), the pages connected, the rate
+    pages send at, the dead-man's timeout, the backlog commands dropped, and the dead-man's
+    figures from the control process."""
+
+    holder: str | None
+    pages: int
+    rate_hz: int
+    timeout_s: float
+    late: int
+    dead_man: TeleopFigures
