@@ -45,7 +45,12 @@ def test_the_check_fails_on_an_edited_number_and_on_a_moved_bound(tmp_path: Path
     head, section = text.split(report.BEGIN, 1)
     edited = re.sub(r"(\d+) of (\d+) cases pass", r"\2 of \2 cases pass", section, count=1)
     assert edited != section or re.search(r"(\d+) of \1 cases pass", section)
-    doc.write_text(head + report.BEGIN + edited.replace("| 0.2 ms |", "| 0.1 ms |", 1))
+    # and one figure of its table changed (whichever comes first: a run's figures vary)
+    figure = re.search(r"\| (\d+\.\d+) ms \|", edited)
+    assert figure is not None
+    other_figure = f"| {float(figure.group(1)) + 0.1:.1f} ms |"
+    edited = edited[: figure.start()] + other_figure + edited[figure.end() :]
+    doc.write_text(head + report.BEGIN + edited)
     # a figure of the section edited by hand
     assert report.main(["--check", "--doc", str(doc)]) == 1
     # a results file whose recorded bound is not tests/bounds.toml's
