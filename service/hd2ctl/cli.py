@@ -3,6 +3,7 @@
 hd2ctl serve       the control service (docs/deploy.md)
 hd2ctl emulate     the robot emulator on a UDP port (docs/link.md)
 hd2ctl reproduce   the paper's scenarios, tables and figures (docs/results.md)
+hd2ctl campaign    randomised closed-loop runs, locally or on a Dask cluster (docs/campaign.md)
 hd2ctl demo        a short offline identification and control run, printed
 """
 
@@ -77,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     from hd2ctl.experiments.reproduce_cli import add_reproduce_parser, run_reproduce
 
     add_reproduce_parser(sub).set_defaults(func=run_reproduce)
+    from hd2ctl.experiments.campaign_cli import add_campaign_parser
+
+    add_campaign_parser(sub)
     _add_demo_parser(sub)
     return parser
 

@@ -97,6 +97,7 @@ class Trace:
     lost: FloatArray  # 1 when no sample arrived at tick k
     horizon: FloatArray  # periods the state was advanced over
     chi2_ref: FloatArray  # desired sprocket speeds
+    fault: FloatArray  # 1 when the engine's tick hit a numeric fault (TickOutput.fault)
     probes: tuple[Probe, ...] = ()
 
 
@@ -142,6 +143,7 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         "lost": np.zeros(n),
         "horizon": np.zeros(n),
         "chi2_ref": np.zeros((n, 2)),
+        "fault": np.zeros(n),
     }
     downlink: deque[tuple[int, Measurement]] = deque()  # telemetry in flight
     uplink: deque[tuple[int, int, FloatArray]] = deque()  # commands in flight
@@ -206,6 +208,7 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         tr["lost"][k] = 0.0 if out.measured else 1.0
         tr["horizon"][k] = out.horizon
         tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
+        tr["fault"][k] = 0.0 if out.fault is None else 1.0
         if sc.probe_every and k % sc.probe_every == 0 and newest is not None:
             pred = engine.predictor
             probes.append(
