@@ -136,6 +136,14 @@ def summarise(table: pa.Table, spec: CampaignSpec, *, runs: int, seed: int) -> d
 _COLOURS: Final = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
 
 
+def _log_x(ax: Any) -> None:
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
 def _grid(n: int) -> tuple[int, int]:
     cols = min(4, max(1, n))
     return math.ceil(n / cols), cols
@@ -178,7 +186,7 @@ def write_figures(table: pa.Table, spec: CampaignSpec, runs: int, out: Path) -> 
             ax.axhline(bounds[key], color="k", linestyle="--", linewidth=0.8)
             ax.set_yscale("log")
             if spec.distribution(name).dist == "log-uniform":
-                ax.set_xscale("log")
+                _log_x(ax)
             ax.set_xlabel(name)
             ax.set_ylabel(f"RMSE {key} ({'rad' if key == 'theta' else 'm'})")
             ax.grid(True, which="both", alpha=0.3)
@@ -213,7 +221,7 @@ def write_figures(table: pa.Table, spec: CampaignSpec, runs: int, out: Path) -> 
             )
             ax.plot(centres, share, "o-", color=colour, label=c)
         if d.dist == "log-uniform":
-            ax.set_xscale("log")
+            _log_x(ax)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel(name)
         ax.set_ylabel("failed share")

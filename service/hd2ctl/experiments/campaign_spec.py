@@ -217,7 +217,7 @@ def spec_from_mapping(doc: Mapping[str, Any]) -> CampaignSpec:
     run = _table(doc, "run")
     _known(run, _RUN_KEYS, "run.")
     T = _number(run, "T_s", "run", 3e-3, low=1e-4, high=0.1)
-    duration = _number(run, "duration_s", "run", 10.0, low=10 * T, high=3600.0)
+    duration = _number(run, "duration_s", "run", 6.0, low=10 * T, high=3600.0)
     transient = _number(run, "transient_s", "run", 3.0, low=0.0, high=duration, open_high=True)
     controllers = _strings(run, "controllers", "run", CONTROLLERS, default=("inverse_optimal",))
     if len(set(controllers)) != len(controllers):
@@ -251,7 +251,7 @@ def spec_from_mapping(doc: Mapping[str, Any]) -> CampaignSpec:
     failure = FailureBounds(
         *(
             _number(fail, k, "failure", d, low=0.0, open_low=True)
-            for k, d in zip(_FAILURE_KEYS, (0.01, 0.01, 0.02), strict=True)
+            for k, d in zip(_FAILURE_KEYS, (0.01, 0.01, 0.05), strict=True)
         )
     )
     return CampaignSpec(
