@@ -47,6 +47,7 @@ def _table_flags(doc: str, heading: str) -> set[str]:
         ("emulate", "docs/link.md", lambda: _table_flags("docs/link.md", "7.")),
         ("serve", "docs/deploy.md", lambda: _table_flags("docs/deploy.md", "Point it at")),
         ("reproduce", "docs/results.md", lambda: _table_flags("docs/results.md", "How to run")),
+        ("campaign", "docs/campaign.md", lambda: _table_flags("docs/campaign.md", "How to run")),
         (
             "demo",
             "README.md",
