@@ -38,7 +38,7 @@ class CampaignInterruptedError(Exception):
     """The campaign was stopped (Ctrl-C); the rows done so far are on disk."""
 
     def __init__(self, kept: int) -> None:
-        super().__init__(f"interrupted; {kept} rows kept")
+        super().__init__(f"interrupted; rows kept: {kept}")
         self.kept = kept
 
 
