@@ -8,13 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from hd2ctl.experiments.campaign_run import draw, failure_of
+from hd2ctl.experiments.campaign_run import draw, failure_of, run_case, scenario_for
 from hd2ctl.experiments.campaign_spec import (
     PLANT_KEYS,
     SpecError,
     load_spec,
     parse_spec,
 )
+from hd2ctl.experiments.closed_loop import simulate
+from hd2ctl.experiments.metrics import tracking_rmse
 from hd2ctl.robot.plant import PlantParams
 
 NOMINAL = PlantParams()
@@ -195,3 +197,30 @@ def test_every_plant_key_can_be_drawn() -> None:
     d = draw(spec, 1, 2)
     for k in PLANT_KEYS:
         assert 0.9 * getattr(NOMINAL, k) <= getattr(d.plant, k) <= 1.1 * getattr(NOMINAL, k)
+
+
+def test_a_row_holds_the_figures_of_the_closed_loop_run_on_its_draws() -> None:
+    short = "[run]\nduration_s = 0.6\ntransient_s = 0.3\n[plant]"
+    spec = parse_spec(SPEC_TEXT.replace("[plant]", short))
+    models = {}
+    for i in range(12):
+        d = draw(spec, 2, i)
+        sc = scenario_for(spec, d, "super_twisting")
+        assert sc.plant == d.plant and sc.seed == d.run_seed and sc.T == spec.T
+        assert sc.delay_up + sc.delay_down == round(d.delay_ms / 3.0)
+        assert (sc.loss_up > 0, sc.loss_down > 0) == {
+            "both": (True, True), "uplink": (True, False), "downlink": (False, True)
+        }[d.loss_model]  # fmt: skip
+        models[d.loss_model] = i
+    assert set(models) == {"both", "uplink", "downlink"}
+    i = models["downlink"]
+    row = run_case(spec, 2, i, "super_twisting")
+    tr = simulate(scenario_for(spec, draw(spec, 2, i), "super_twisting"))
+    rmse = tracking_rmse(tr, 0.3)
+    assert (row["rmse_x_m"], row["rmse_y_m"], row["rmse_theta_rad"]) == (
+        rmse["x"], rmse["y"], rmse["theta"]
+    )  # fmt: skip
+    assert row["lost_fraction"] == float(tr.lost.mean()) > 0
+    assert row["max_abs_u_v"] == float(abs(tr.u).max())
+    assert row["fault_ticks"] == 0 and row["first_fault_s"] is None
+    assert row["run"] == i and row["controller"] == "super_twisting"
