@@ -15,6 +15,10 @@ so that a change in the machine's load hits both, and prints per campaign:
 and then what the medians predict for N cores: N x (rate on 1 worker) x (the measured
 efficiency of 2 workers, rate_2 / (2 rate_1)), capped by the parent's bound. On a shared
 machine the share of a core that each worker gets is the figure to read beside the rate.
+
+A campaign during which this process was stopped (SIGSTOP, as a shared machine's steward
+may do to niced work while timing-sensitive tests run) is reported and run again: a thread
+watches the monotonic clock every 0.1 s and counts any gap over 1 s as a stall.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import platform
 import resource
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -42,13 +47,40 @@ def _self_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+class _StallWatch:
+    """The seconds this process was not running (gaps over 1 s in a 0.1 s ticker)."""
+
+    def __init__(self) -> None:
+        self.stalled_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+
+    def _watch(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(0.1):
+            now = time.monotonic()
+            if now - last > 1.0:
+                self.stalled_s += now - last
+            last = now
+
+    def __enter__(self) -> _StallWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def _one(runs: int, workers: int, spec_path: Path | None) -> dict[str, float]:
     spec, text = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as d:
         c0, s0, t0 = _children_cpu(), _self_cpu(), time.perf_counter()
-        summary = run_campaign(
-            Path(d), runs=runs, seed=0, spec=spec, spec_text=text, workers=workers, figures=False
-        )
+        with _StallWatch() as watch:
+            summary = run_campaign(
+                Path(d), runs=runs, seed=0, spec=spec, spec_text=text, workers=workers,
+                figures=False,
+            )  # fmt: skip
         wall = time.perf_counter() - t0
         child, parent = _children_cpu() - c0, _self_cpu() - s0
     rows = int(summary["rows"])
@@ -60,6 +92,7 @@ def _one(runs: int, workers: int, spec_path: Path | None) -> dict[str, float]:
         "core_share": child / (wall * workers),
         "parent_cpu_per_row_s": parent / rows,
         "failed": float(summary["failed"]),
+        "stalled_s": watch.stalled_s,
     }
 
 
@@ -75,6 +108,10 @@ def main() -> None:
     for r in range(args.rounds):
         for workers in (1, 2) if r % 2 == 0 else (2, 1):
             m = _one(args.runs, workers, args.spec)
+            while m["stalled_s"] > 0:
+                print(f"round {r} workers {workers}: stopped for {m['stalled_s']:.0f} s of "
+                      f"{m['wall_s']:.0f} s; run again", flush=True)  # fmt: skip
+                m = _one(args.runs, workers, args.spec)
             results[workers].append(m)
             print(
                 f"round {r} workers {workers}: {m['rows']:.0f} rows in {m['wall_s']:.1f} s = "
