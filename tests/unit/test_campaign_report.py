@@ -36,7 +36,7 @@ def _rows(n: int) -> list[dict[str, Any]]:
     for i in range(n):
         dr = draw(SPEC, 0, i)
         for c in SPEC.controllers:
-            x = 1e-4 * (1 + i) if c == "inverse_optimal" else 0.01 * dr.plant.d / 1.2
+            x = 1e-5 * (1 + i) if c == "inverse_optimal" else 0.01 * dr.plant.d / 1.2
             failure = "rmse_x" if x > SPEC.failure.rmse_x_m else ""
             rows.append({
                 "run": i, "controller": c, "run_seed": dr.run_seed,
@@ -59,7 +59,7 @@ def test_the_summary_gives_each_controllers_percentiles_and_failure_region() -> 
     s = summarise(table, SPEC, runs=150, seed=0)  # the rows of runs 150-199 are left out
     assert (s["runs"], s["rows"]) == (150, 300)
     io, st = s["per_controller"]["inverse_optimal"], s["per_controller"]["super_twisting"]
-    x_io = np.array([1e-4 * (1 + i) for i in range(150)])
+    x_io = np.array([1e-5 * (1 + i) for i in range(150)])
     assert io["tracking_rmse"]["x"] == {
         "p50": pytest.approx(np.percentile(x_io, 50)),
         "p90": pytest.approx(np.percentile(x_io, 90)),
