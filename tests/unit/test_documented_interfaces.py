@@ -1,5 +1,5 @@
-"""The flags, configuration keys, environment variables and gain defaults the documents name
-are the code's, both ways (issue 19): nothing documented is missing, nothing present is
+"""The flags, configuration keys, environment variables, gain defaults, and docs/api.md's
+reference modes, teleop messages and gains table are the code's, both ways (issue 19): nothing documented is missing, nothing present is
 undocumented. The HTTP fields are checked against a real service in
 tests/integration/test_documented_examples.py."""
 
@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import re
 import tomllib
+import typing
 
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ import pytest
 from hd2ctl.cli import build_parser
 from hd2ctl.config import ConfigError, env_settings
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains, SuperTwistingGains
-from markdown_docs import ROOT, code_spans, flags, section, table_after
+from markdown_docs import ROOT, code_spans, flags, json_keys, section, table_after
 
 EXAMPLE = ROOT / "deploy" / "hd2ctl.example.toml"
 
@@ -155,3 +157,84 @@ def test_the_documented_frame_fields_are_the_frame_messages_fields() -> None:
     rows = table_after("docs/api.md", "Telemetry frame").rows
     documented = {key for row in rows for key in code_spans(row[0])}
     assert documented == set(Frame.__struct_fields__)
+
+
+# --- docs/api.md's Reference, Teleop and Gains sections: the fields, both ways ---------------
+
+
+def _set_literals(text: str) -> dict[str, set[str]]:
+    """``"key": {"a", "b"}``: a nested object given by its keys only -> {key: {a, b}}."""
+    return {
+        key: set(re.findall(r'"(\w+)"', inner))
+        for key, inner in re.findall(r'"(\w+)":\s*\{("[^:{}]*")\}', text)
+    }
+
+
+def test_the_reference_modes_and_their_fields_are_the_schemas() -> None:
+    from hd2ctl.api.schemas import ReferenceIn
+
+    documented: dict[str, set[str]] = {}
+    for row in table_after("docs/api.md", "Reference").rows:
+        (mode,) = code_spans(row[0])
+        # the fields are the names the cell puts in backticks but for the placeholders
+        # (`reference.v_max` ... are the bounds' config keys; "Teleop" is a heading)
+        fields = {s for s in code_spans(row[1]) if re.fullmatch(r"[a-z_]+", s)}
+        documented[mode.strip('"')] = fields
+    (union, *_) = typing.get_args(ReferenceIn)  # Annotated[A | B | ..., discriminator]
+    models = {
+        typing.get_args(m.model_fields["mode"].annotation)[0]: m  # Literal["constant"]
+        for m in typing.get_args(union)
+    }
+    assert documented.keys() == models.keys()
+    for mode, model in models.items():
+        assert documented[mode] == set(model.model_fields) - {"mode"}, mode
+
+
+def test_the_teleop_messages_are_the_code_s_both_ways() -> None:
+    from hd2ctl.api.schemas import TeleopClaim, TeleopDrive, TeleopStop
+    from hd2ctl.messages.teleop import (
+        TeleopError,
+        TeleopHello,
+        TeleopHolder,
+        TeleopInfo,
+        TeleopLimits,
+        TeleopLost,
+    )
+
+    to_page = {"hello": TeleopHello, "holder": TeleopHolder, "lost": TeleopLost}
+    to_page |= {"error": TeleopError}
+    from_page = {"claim": TeleopClaim, "drive": TeleopDrive, "stop": TeleopStop}
+    seen: set[str] = set()
+    for row in table_after("docs/api.md", "Teleop").rows:
+        (message,) = code_spans(row[1])[:1]
+        kind = json.loads(re.search(r'"type":\s*("\w+")', message).group(1))  # type: ignore[union-attr]
+        keys = json_keys(message)
+        if row[0] == "service":
+            real = {"type", *to_page[kind].__struct_fields__}
+        else:
+            assert row[0] == "client", row
+            real = set(from_page[kind].model_fields)
+        assert keys == real, (kind, keys ^ real)
+        for key, inner in _set_literals(message).items():  # "limits": {"v_max", "omega_max"}
+            assert key == "limits" and inner == set(TeleopLimits.__struct_fields__), (key, inner)
+        seen.add(kind)
+    assert seen == to_page.keys() | from_page.keys()
+    info = section("docs/api.md", "Teleop").split("`GET /api/teleop`:")[1]
+    assert json_keys(info) == set(TeleopInfo.__struct_fields__)
+
+
+def test_the_gains_table_names_every_gain_and_only_the_gains_there_are() -> None:
+    from hd2ctl.api.schemas import GainsIn
+    from hd2ctl.gain_models import PATCH
+
+    documented: set[str] = set()
+    for row in table_after("docs/api.md", "Gains").rows:
+        block = ""
+        for name in code_spans(row[0]):
+            if "." in name:
+                block, name = name.split(".")
+            documented.add(f"{block}.{name}" if block else name)
+    real = {n for n in GainsIn.model_fields if n not in PATCH}
+    real |= {f"{block}.{key}" for block, patch in PATCH.items() for key in patch.model_fields}
+    assert documented - real == set(), "documented but not a gain"
+    assert real - documented == set(), "a gain docs/api.md does not list"
