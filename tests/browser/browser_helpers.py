@@ -148,6 +148,7 @@ class Dashboard:
     page: Any
     base_url: str
     errors: list[str] = field(default_factory=list)
+    checked: bool = False  # assert_clean ran (the fixtures run it at the end otherwise)
 
     def eval(self, script: str, arg: Any = None) -> Any:
         return self.page.evaluate(script, arg)
@@ -174,6 +175,7 @@ class Dashboard:
 
     def assert_clean(self, *, allow_status: tuple[int, ...] = ()) -> None:
         """No console error and no page error, but HTTP errors of the allowed statuses."""
+        self.checked = True
         bad = []
         for e in self.errors:
             m = _HTTP_STATUS.search(e)

@@ -12,7 +12,8 @@ port) for the token, recording and viewer tests. They run with control periods o
 instead of the default 3 ms: the page sees the same frames (at ?rate=50 the 5 ms service sends
 exactly 50 a second), and on a two-core machine that also runs Chromium the slower loops leave
 the emulated robot enough CPU not to lose its link. Every page gets a screenshot in
-artifacts/screenshots/ (gitignored) when its test ends.
+artifacts/screenshots/ (gitignored) when its test ends, and is held to no console or page
+error then if its test did not check that itself.
 """
 
 from __future__ import annotations
@@ -164,7 +165,11 @@ def open_page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Callable
 
 
 def _finish(dash: Dashboard, request: pytest.FixtureRequest) -> None:
+    """Screenshot, close, and hold every page to no console or page error: a test that
+    did not look (or allow a status) itself is checked here."""
     try:
         dash.screenshot(request.node.name)
     finally:
         dash.page.context.close()
+    if not dash.checked:
+        dash.assert_clean()

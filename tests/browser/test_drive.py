@@ -184,6 +184,7 @@ def test_closing_the_page_mid_drive_stops_the_reference_at_once(
         api_wait(lambda: api.get("/api/teleop").json()["holder"] is None)  # socket closed
     finally:
         dash.page.context.close()
+    dash.assert_clean()
     print(f"page {how} mid-drive: reference at rest {(t_zero - t_close) * 1e3:.0f} ms later")
     assert t_zero - t_close < TIMEOUT + RAMP
     (trip,) = teleop_events(api, reason)[trips_before:]
