@@ -1,7 +1,7 @@
 """The flags, configuration keys, environment variables, gain defaults, and docs/api.md's
-reference modes, teleop messages and gains table are the code's, both ways (issue 19): nothing documented is missing, nothing present is
-undocumented. The HTTP fields are checked against a real service in
-tests/integration/test_documented_examples.py."""
+reference modes, teleop messages and gains table are the code's, both ways (issue 19):
+nothing documented is missing, nothing present is undocumented. The HTTP fields are checked
+against a real service in tests/integration/test_documented_examples.py."""
 
 from __future__ import annotations
 
