@@ -70,6 +70,18 @@ def test_the_installed_service_serves_the_dashboard_from_another_directory(
         assert c.get("/api/status").json()["version"] == "0.1.0"
         (served,) = installed_hd2ctl.parents[1].glob("lib/python3*/site-packages/hd2ctl/web")
         assert index.text == (served / "index.html").read_text()  # from the installed package
+        # every file of the checkout's dashboard is in the wheel and served: a module or an
+        # asset left out of the package data would be a 404 on the robot's laptop only
+        source = ROOT / "service" / "hd2ctl" / "web"
+        listed = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard", "."],
+            cwd=source, capture_output=True, text=True, check=True,
+        ).stdout.split()  # fmt: skip
+        assert len(listed) >= 15, listed
+        for rel in listed:
+            r = c.get(f"/{rel}")
+            assert r.status_code == 200, rel
+            assert r.content == (source / rel).read_bytes(), rel
 
 
 def test_systemd_analyze_accepts_the_unit_with_the_installed_script(
