@@ -6,9 +6,9 @@
     python tests/mutation/run.py --keep DIR --report-only # re-read a kept campaign
 
 What is mutated: identification/, control/, link/protocol.py, robot/firmware.py,
-runtime/loop.py and the supervisor (runtime/safety.py, and the guards of runtime/service.py:
-the per-tick safety checks, the loss guard, the reset-storm counter, FAULT, e-stop, the start
-refusal and the shutdown's zero volts). One campaign per module (CAMPAIGNS), one after the
+runtime/loop.py and the supervisor (runtime/supervisor.py: the guards, the per-tick check,
+the reset-storm window and the start's refusal; runtime/safety.py: the state machine). One
+campaign per module (CAMPAIGNS), one after the
 other, each with the fast unit tests of its module (without the `slow` ones and the
 hypothesis-driven closed-loop runs); mutmut runs, for each mutant, only those of them that
 call the mutated function (its stats run records which), fastest first, up to the first
@@ -46,18 +46,6 @@ ROOT = Path(__file__).resolve().parents[2]
 EQUIVALENT = Path(__file__).resolve().parent / "equivalent.txt"
 MUTMUT = [sys.executable, "-m", "mutmut"]
 
-# the guard code of runtime/service.py: its other methods (frames, snapshots, gains, the
-# thread) are not the supervisor's and are not run
-SERVICE_GUARDS = (
-    "_safety_checks",
-    "_heavy_loss",
-    "_count_identifier_resets",
-    "_fault",
-    "_apply_estop",
-    "_run_action",
-    "_shutdown",
-)
-
 
 @dataclass(frozen=True)
 class Campaign:
@@ -81,7 +69,10 @@ CAMPAIGNS = {
         ("hd2ctl.control.*",),
         ("tests/unit/test_kinematic.py", "tests/unit/test_super_twisting.py",
          "tests/unit/test_inverse_optimal.py", "tests/unit/test_gains.py",
-         "tests/unit/test_reference.py", "tests/unit/test_engine.py",
+         "tests/unit/test_super_twisting_kinematic.py", "tests/unit/test_reference.py",
+         "tests/unit/test_pi_speed.py", "tests/unit/test_path.py",
+         "tests/unit/test_path_spec.py", "tests/unit/test_registry.py",
+         "tests/unit/test_engine.py",
          "-k", "not commands_are_finite"),
     ),
     "link.protocol": Campaign(
@@ -100,12 +91,9 @@ CAMPAIGNS = {
         ("tests/unit/test_fixed_period_loop.py",),
     ),
     "supervisor": Campaign(
-        ("src/hd2ctl/runtime/safety.py", "src/hd2ctl/runtime/service.py"),
-        (
-            "hd2ctl.runtime.safety.*",
-            *(f"hd2ctl.runtime.service.xǁControlServiceǁ{g}__mutmut_*" for g in SERVICE_GUARDS),
-        ),
-        ("tests/unit/test_supervisor.py",),
+        ("src/hd2ctl/runtime/supervisor.py", "src/hd2ctl/runtime/safety.py"),
+        ("hd2ctl.runtime.supervisor.*", "hd2ctl.runtime.safety.*"),
+        ("tests/unit/test_supervisor.py", "tests/unit/test_state_machine.py"),
     ),
 }  # fmt: skip
 

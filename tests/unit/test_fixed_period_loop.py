@@ -233,3 +233,142 @@ def test_loop_stats_dict_has_the_documented_keys() -> None:
     back = LoopStats.from_dict({}, 0.004)
     assert (back.late_ticks, back.missed_deadlines, back.tick_duration_p99) == (0, 0, 0.0)
     assert back.stages == {} and back.lateness_max == 0.0
+
+
+# --- on a virtual clock (advance(): the simulation's tick), every figure is exact ---------
+class _Clock:
+    def __init__(self, t: float = 10.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_advance_on_time_is_one_tick_neither_late_nor_skipped() -> None:
+    clock = _Clock()
+    loop = FixedPeriodLoop(0.004, clock=clock)
+    loop.start()
+    assert (loop.deadline, loop.next_deadline) == (10.0, 10.004)
+    for k in range(1, 4):
+        clock.t = 10.0 + 0.004 * k  # each tick at its deadline
+        assert loop.advance() == pytest.approx(0.0, abs=1e-12)
+        assert (loop.last_skipped, loop.missed, loop.ticks, loop.late_ticks) == (0, 0, k, 0)
+    assert loop.last_deadline == pytest.approx(10.012, abs=1e-12)
+    assert loop.next_deadline == pytest.approx(10.016, abs=1e-12)
+    assert list(loop._recent_missed) == [] and loop.missed_in_last(1e6) == 0
+
+
+def test_advance_late_by_whole_periods_skips_them_and_each_stall_adds_its_own() -> None:
+    clock = _Clock()
+    loop = FixedPeriodLoop(0.004, clock=clock)
+    loop.start()
+    clock.t = 10.004 + 0.0105  # tick 1, 2.6 periods late: periods 2 and 3 are skipped
+    assert loop.advance() == pytest.approx(0.0105, abs=1e-12)
+    assert (loop.last_skipped, loop.missed, loop.ticks, loop.late_ticks) == (2, 2, 1, 1)
+    assert loop.last_deadline == pytest.approx(10.012, abs=1e-12)  # back on the grid
+    assert list(loop._recent_missed) == [clock.t]  # one stall, one event at its start
+    clock.t = 10.016  # the next tick on time
+    assert loop.advance() == pytest.approx(0.0, abs=1e-12)
+    assert (loop.last_skipped, loop.missed, loop.ticks) == (0, 2, 2)
+    clock.t = 10.020 + 0.0041  # a second stall of one period
+    loop.advance()
+    assert (loop.last_skipped, loop.missed, loop.ticks) == (1, 3, 3)
+    assert loop.missed_in_last(1.0) == 2
+    s = loop.stats()
+    assert (s.ticks, s.missed_deadlines, s.late_ticks) == (3, 3, 2)
+    assert s.missed_fraction == 3 / 6
+
+
+def test_a_tick_late_by_less_than_a_period_is_late_but_skips_nothing() -> None:
+    clock = _Clock()
+    loop = FixedPeriodLoop(0.004, clock=clock)  # late: more than 0.4 ms after the deadline
+    loop.start()
+    clock.t = 10.004 + 0.0039
+    assert loop.advance() == pytest.approx(0.0039, abs=1e-12)
+    assert (loop.last_skipped, loop.missed, loop.late_ticks) == (0, 0, 1)
+    clock.t = 10.008 + 0.0003  # within the late threshold
+    loop.advance()
+    assert (loop.late_ticks, loop.ticks) == (1, 2)
+    assert loop.stats().lateness_max == pytest.approx(0.0039, rel=1e-9)
+    assert loop.stats().lateness_sum == pytest.approx(0.0042, rel=1e-9)
+
+
+def test_advance_and_next_deadline_start_a_loop_that_was_not_started() -> None:
+    clock = _Clock(5.0)
+    loop = FixedPeriodLoop(0.004, clock=clock)
+    assert loop.next_deadline == pytest.approx(5.004)  # starts it now
+    clock.t = 7.0
+    fresh = FixedPeriodLoop(0.004, clock=clock)
+    fresh.advance()  # starts at 7.0: the first deadline is 7.004, the clock is before it
+    assert fresh.last_deadline == pytest.approx(7.004)
+    assert fresh.last_lateness == pytest.approx(-0.004)
+    assert (fresh.ticks, fresh.missed) == (1, 0)
+
+
+def test_the_storm_window_is_on_the_loops_clock() -> None:
+    clock = _Clock(100.0)
+    loop = FixedPeriodLoop(0.004, clock=clock)
+    loop._recent_missed.extend([90.0, 98.5, 99.5])
+    assert loop.missed_in_last(1.0) == 1 and loop.missed_in_last(2.0) == 2
+    clock.t = 1000.0
+    assert loop.missed_in_last(10.0) == 0
+
+
+def test_the_histogram_counts_each_tick_at_or_below_each_edge() -> None:
+    clock = _Clock()
+    loop = FixedPeriodLoop(0.01, clock=clock)
+    loop.start()
+    for k, late in enumerate((0.0, 3e-5, 3e-5, 4e-3), start=1):
+        clock.t = 10.0 + 0.01 * k + late
+        loop.advance()
+    hist = dict(loop.stats().histogram)
+    assert (hist[0.0], hist[1e-5], hist[5e-5], hist[2e-3], hist[5e-3], hist[math.inf]) == (
+        1, 1, 3, 3, 4, 4,
+    )  # fmt: skip
+
+
+def test_the_stage_figures_are_the_median_the_p99_the_sum_and_the_count() -> None:
+    clock = _Clock()
+    loop = FixedPeriodLoop(0.01, clock=clock)
+    loop.start()
+    for k, d in enumerate((1e-4, 2e-4, 3e-4), start=1):
+        clock.t = 10.0 + 0.01 * k
+        loop.advance()
+        loop.split("identify", d, "control", 2 * d)
+        loop.end_tick()
+    st = loop.stats().stages
+    assert st["identify"]["count"] == 3 and st["control"]["count"] == 3
+    assert st["identify"]["sum"] == pytest.approx(6e-4, rel=1e-12)
+    assert st["control"]["sum"] == pytest.approx(1.2e-3, rel=1e-12)
+    assert st["identify"]["median"] == pytest.approx(2e-4, rel=0.07)
+    assert st["identify"]["p99"] == pytest.approx(3e-4, rel=0.07)
+    assert st["read"]["count"] == 0
+
+
+def test_from_dict_reads_every_key_of_as_dict_and_defaults_each_missing_one() -> None:
+    full = LoopStats(
+        period_s=0.004, ticks=7, late_ticks=3, missed_deadlines=2, missed_fraction=2 / 9,
+        lateness_median=1e-5, lateness_p99=2e-5, lateness_max=3e-5, lateness_sum=4e-5,
+        histogram=((0.0, 1), (math.inf, 7)), stages={"read": {"median": 1.0}},
+        tick_duration_p99=5e-4,
+    )  # fmt: skip
+    d = full.as_dict()
+    assert LoopStats.from_dict(d, 1.0) == full
+    defaults = {
+        "period_s": ("period_s", 1.0), "ticks": ("ticks", 0), "late_ticks": ("late_ticks", 0),
+        "missed_deadlines": ("missed_deadlines", 0), "missed_fraction": ("missed_fraction", 0.0),
+        "lateness_histogram": ("histogram", ()), "stages_s": ("stages", {}),
+        "tick_duration_p99_s": ("tick_duration_p99", 0.0),
+    }  # fmt: skip
+    for key, (attr, default) in defaults.items():
+        partial = {k: v for k, v in d.items() if k != key}
+        got = LoopStats.from_dict(partial, 1.0)
+        assert getattr(got, attr) == default, key
+        others = {f: getattr(full, f) for f in full.__slots__ if f != attr}
+        assert {f: getattr(got, f) for f in others} == others, key
+    for key, attr in (("median", "lateness_median"), ("p99", "lateness_p99"),
+                      ("max", "lateness_max"), ("sum", "lateness_sum")):  # fmt: skip
+        lat = {k: v for k, v in d["lateness_s"].items() if k != key}
+        got = LoopStats.from_dict({**d, "lateness_s": lat}, 1.0)
+        assert getattr(got, attr) == 0.0, key
+        assert got.lateness_max == (0.0 if key == "max" else 3e-5)
