@@ -37,6 +37,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -181,45 +182,72 @@ def report(works: list[tuple[Path, Campaign]]) -> int:
     return 0 if score >= 0.9 else 1
 
 
+class _LoadSampler(threading.Thread):
+    """The 1-minute load average every 15 s while a campaign runs (its min and max)."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.samples = [os.getloadavg()[0]]
+        self._stop = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop.wait(15.0):
+            self.samples.append(os.getloadavg()[0])
+
+    def stop(self) -> tuple[float, float]:
+        self._stop.set()
+        self.samples.append(os.getloadavg()[0])
+        return min(self.samples), max(self.samples)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", action="append", default=[], choices=list(CAMPAIGNS))
     ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--nice", type=int, default=0, help="niceness of mutmut (default 0)")
     ap.add_argument("--keep", type=Path, help="run in (and keep) DIR/<campaign>")
     ap.add_argument("--report-only", action="store_true", help="only report the kept DIR")
     args = ap.parse_args(argv)
     names = args.only or list(CAMPAIGNS)
-    base = args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))
+    base = (args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))).resolve()
     works = [(base / name, CAMPAIGNS[name]) for name in names]
     if args.report_only:
         return report(works)
-    load0 = os.getloadavg()
+    # one numba cache for every campaign: the kernels are compiled once, by the first stats
+    # run, and every later process (and every forked mutant) loads them from it
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(base / "numba-cache")}
     t0 = time.monotonic()
     codes = []
+    timing = []
     for name, (work, campaign) in zip(names, works, strict=True):
         if work.exists():
             shutil.rmtree(work)
         work.mkdir(parents=True)
         _scratch_copy(work, campaign)
         t1 = time.monotonic()
-        run = subprocess.run(
-            ["nice", "-n", "19", *MUTMUT, "run", "--max-children", str(args.max_children),
-             *campaign.mutants],
-            cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        print(f"{name}: mutmut exit {run.returncode}, {(time.monotonic() - t1) / 60:.1f} min",
+        sampler = _LoadSampler()
+        sampler.start()
+        with open(work / "mutmut.log", "w", encoding="utf-8") as log:
+            run = subprocess.run(
+                ["nice", "-n", str(args.nice), *MUTMUT, "run", "--max-children",
+                 str(args.max_children), *campaign.mutants],
+                cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env,
+            )  # fmt: skip
+        lo, hi = sampler.stop()
+        minutes = (time.monotonic() - t1) / 60
+        timing.append((name, minutes, lo, hi))
+        print(f"{name}: mutmut exit {run.returncode}, {minutes:.1f} min, load {lo:.1f}-{hi:.1f}",
               file=sys.stderr, flush=True)  # fmt: skip
         if run.returncode != 0:
-            print(run.stderr[-3000:], file=sys.stderr)
+            tail = (work / "mutmut.log").read_text(encoding="utf-8", errors="replace")[-3000:]
+            print(tail, file=sys.stderr)
         codes.append(run.returncode)
     wall = time.monotonic() - t0
-    load1 = os.getloadavg()
     code = report(works)
-    print(
-        f"\nmutmut: {wall / 60:.1f} min wall at nice 19 with {args.max_children} children on "
-        f"{os.cpu_count()} cores; load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/"
-        f"{load0[2]:.1f} before, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} after; in {base}"
-    )
+    print(f"\nmutmut at nice {args.nice}, {args.max_children} children, {os.cpu_count()} cores:")
+    for name, minutes, lo, hi in timing:
+        print(f"  {name:<16} {minutes:5.1f} min wall, load average (1 min) {lo:.1f}-{hi:.1f}")
+    print(f"  {'all':<16} {wall / 60:5.1f} min wall; in {base}")
     if args.keep is None:
         shutil.rmtree(base, ignore_errors=True)
     return code if not any(codes) else max(codes)
