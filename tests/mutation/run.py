@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import json
 import os
 import re
 import shutil
@@ -62,8 +63,9 @@ CAMPAIGNS = {
     "identification": Campaign(
         ("src/hd2ctl/identification/*",),
         ("hd2ctl.identification.*",),
-        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py", "tests/unit/test_engine.py",
-         "-k", "not commands_are_finite"),
+        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py",
+         "tests/unit/test_learned_input_gains.py", "tests/unit/test_delay.py",
+         "tests/unit/test_engine.py", "-k", "not commands_are_finite"),
     ),
     "control": Campaign(
         ("src/hd2ctl/control/*",),
@@ -84,7 +86,7 @@ CAMPAIGNS = {
     "robot.firmware": Campaign(
         ("src/hd2ctl/robot/firmware.py",),
         ("hd2ctl.robot.firmware.*",),
-        ("tests/unit/test_firmware_behaviour.py",),
+        ("tests/unit/test_firmware_behaviour.py", "tests/unit/test_firmware_contract.py"),
     ),
     "runtime.loop": Campaign(
         ("src/hd2ctl/runtime/loop.py",),
@@ -97,6 +99,9 @@ CAMPAIGNS = {
         ("tests/unit/test_supervisor.py", "tests/unit/test_state_machine.py"),
     ),
 }  # fmt: skip
+
+
+_MESSAGE_LINES = (r"^\s*raise \w+\(",)  # raise ValueError(f"... {bound} ...")
 
 
 def _scratch_copy(dest: Path, campaign: Campaign) -> None:
@@ -115,6 +120,10 @@ def _scratch_copy(dest: Path, campaign: Campaign) -> None:
     lines += [f"    {m}" for m in campaign.files]
     lines += ["pytest_add_cli_args_test_selection="]
     lines += [f"    {t}" for t in campaign.tests]
+    # the message of a raised error is text, not behaviour: its condition is mutated, the
+    # words and numbers of the message are not (mutmut skips an expression that starts on a
+    # line matching a pattern, and everything inside it)
+    lines += ["do_not_mutate_patterns=", *(f"    {p}" for p in _MESSAGE_LINES)]
     lines += ["pytest_add_cli_args=", "    -p", "    no:cacheprovider", "    -m", "    not slow"]
     lines += ["    --hypothesis-profile=mutation", ""]
     (dest / "setup.cfg").write_text("\n".join(lines), encoding="utf-8")
@@ -133,6 +142,30 @@ def _module(name: str) -> str:
     """hd2ctl.runtime.loop.xǁFixedPeriodLoopǁwait__mutmut_3 -> hd2ctl.runtime.loop"""
     m = re.match(r"(.*?)\.x(?:_|ǁ)", name)
     return m.group(1) if m else name
+
+
+_DIFFS = """
+import json, sys
+from mutmut.__main__ import find_mutant
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+out = {}
+for name in json.load(sys.stdin):
+    try:
+        out[name] = get_diff_for_mutant(name, path=find_mutant(name).path)
+    except Exception as exc:  # a mutant mutmut cannot show: say so, keep the others
+        out[name] = f"+ ({type(exc).__name__}: {exc})"
+json.dump(out, sys.stdout)
+"""
+
+
+def _diffs(work: Path, names: list[str]) -> dict[str, str]:
+    """Each mutant's diff (what ``mutmut show`` prints), from one process for all of them."""
+    res = subprocess.run(
+        [sys.executable, "-c", _DIFFS], cwd=work, input=json.dumps(names),
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    diffs: dict[str, str] = json.loads(res.stdout)
+    return diffs
 
 
 def report(works: list[tuple[Path, Campaign]]) -> int:
@@ -171,12 +204,14 @@ def report(works: list[tuple[Path, Campaign]]) -> int:
           f"{n - total['killed'] - total['equivalent']:>7} {score:>7.1%}")  # fmt: skip
     print(f"\nstatuses: {dict(sum(per.values(), Counter()))}")
     print(f"\n{len(survivors)} not killed and not explained as equivalent:")
+    diffs: dict[str, str] = {}
+    for work in {where[name] for name, _ in survivors}:
+        diffs.update(_diffs(work, [name for name, _ in survivors if where[name] == work]))
     for name, st in survivors:
-        diff = subprocess.run(
-            [*MUTMUT, "show", name], cwd=where[name], capture_output=True, text=True
-        ).stdout
         changed = [
-            ln for ln in diff.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
+            ln
+            for ln in diffs.get(name, "").splitlines()
+            if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
         ]
         print(f"  {name} [{st}]: " + " | ".join(s.strip() for s in changed))
     return 0 if score >= 0.9 else 1
