@@ -542,3 +542,186 @@ def test_hello_ack_carries_version_and_capabilities() -> None:
     assert (payload.firmware_major, payload.firmware_minor, payload.firmware_patch) == (1, 2, 3)
     assert payload.capabilities == Capabilities.ENCODERS
     assert payload.last_command_seq == NO_SEQ
+
+
+# --- the tables and layouts built at import (called again here, so that a test reaches them)
+
+
+def test_the_flag_tables_hold_every_combination_of_the_known_bits_once() -> None:
+    from hd2ctl.link.protocol import _flag_table
+
+    commands = _flag_table(CommandFlags)
+    assert sorted(commands) == list(range(16))  # 4 bits, every subset
+    assert all(type(v) is CommandFlags and int(v) == k for k, v in commands.items())
+    status = _flag_table(StatusFlags)
+    assert sorted(status) == list(range(128))  # 7 bits
+    assert status[0x41] == StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ODOMETRY_RESET
+    caps = _flag_table(Capabilities)
+    assert sorted(caps) == list(range(32))
+
+
+def test_status_and_command_flags_beyond_the_known_bits_are_kept() -> None:
+    from hd2ctl.link.protocol import _command_flags, _status_flags
+
+    assert _status_flags(0x41) is _status_flags(0x41)  # from the table: one object
+    assert _status_flags(0x41) == StatusFlags.WATCHDOG_TRIPPED | StatusFlags.ODOMETRY_RESET
+    unknown = _status_flags(0x8001)
+    assert type(unknown) is StatusFlags and int(unknown) == 0x8001
+    assert StatusFlags.WATCHDOG_TRIPPED in unknown
+    assert int(_command_flags(0x100)) == 0x100 and type(_command_flags(0x100)) is CommandFlags
+    packet = _telemetry(status=StatusFlags(0x0180))
+    payload = decode(encode(packet)).payload
+    assert isinstance(payload, TelemetryPayload) and int(payload.status) == 0x180
+
+
+def test_the_builder_makes_the_same_object_as_the_constructor() -> None:
+    from hd2ctl.link.protocol import _builder
+
+    build = _builder(Header)
+    built = build(1, 2, 3, 4, 5, 6, HeaderFlags.SIGNED)
+    assert built == Header(1, 2, 3, 4, 5, 6, HeaderFlags.SIGNED)
+    assert type(built) is Header and (built.seq, built.flags) == (1, HeaderFlags.SIGNED)
+    assert (built.echo_seq, built.echo_timestamp_us, built.echo_hold_us) == (3, 4, 5)
+    with pytest.raises(TypeError):
+        build(1, 2, 3)  # positional, every field
+    hello = _builder(HelloPayload)(7, 8, 9)
+    assert hello == HelloPayload(7, 8, 9) and hash(hello) == hash(HelloPayload(7, 8, 9))
+
+
+def test_a_layout_knows_its_sizes_and_where_its_floats_and_crc_are() -> None:
+    from hd2ctl.link.protocol import (
+        _command_fields,
+        _command_payload,
+        _Layout,
+    )
+
+    floats = slice(12, 14)
+    layout = _Layout(PacketType.COMMAND, "ffHH", floats, _command_fields, _command_payload)
+    assert layout.packet_type is PacketType.COMMAND and layout.float_fields is floats
+    assert layout.to_fields is _command_fields and layout.from_fields is _command_payload
+    assert (layout.body.size, layout.whole.size) == (HEADER_SIZE + 12, HEADER_SIZE + 16)
+    assert (layout.payload_size, layout.crc_at) == (12, HEADER_SIZE + 12)
+    assert (layout.size, layout.signed_size) == (56, 56 + SIGNATURE_SIZE)
+    assert layout.body.format == "<2sBBBBHIIQQIIffHH" and layout.whole.format.endswith("ffHHI")
+
+
+# --- the constructors' defaults and clock, the replay window's edges
+
+
+def test_constructors_stamp_the_monotonic_clock_in_whole_microseconds_unless_given() -> None:
+    import time
+
+    before = time.monotonic_ns() // 1000
+    now = monotonic_us()
+    packets = [
+        make_command(1, 0.0, 0.0),
+        make_hello(1, nonce=1),
+        make_hello_ack(
+            1, nonce=1, firmware_version=(0, 1, 0), capabilities=Capabilities(0),
+            sample_period_us=3000, watchdog_timeout_us=100_000, u_max=24.0, session=1,
+        ),
+        make_telemetry(
+            1, sample_index=0, sample_period_us=3000, sample_time_us=0, state=[0.0] * 7,
+            u_applied=[0.0, 0.0], battery_v=24.0,
+        ),
+    ]  # fmt: skip
+    after = time.monotonic_ns() // 1000
+    assert type(now) is int and before <= now <= after
+    for packet in packets:
+        ts = packet.header.timestamp_us
+        assert type(ts) is int and before <= ts <= after, packet.type
+    assert make_command(1, 0.0, 0.0, timestamp_us=5).header.timestamp_us == 5
+
+
+def test_constructors_default_to_no_settings_no_echo_and_zero_counters() -> None:
+    hello = make_hello(3, nonce=9, timestamp_us=1, session=7)
+    assert hello.payload == HelloPayload(9, 0, 0)  # 0: keep the robot's period and watchdog
+    assert hello.header == Header(3, 1, session=7)
+    ack = make_hello_ack(
+        1, nonce=1, firmware_version=(0, 1, 0), capabilities=Capabilities(0),
+        sample_period_us=3000, watchdog_timeout_us=100_000, u_max=24.0, session=1,
+        timestamp_us=2, echo_seq=4,
+    )  # fmt: skip
+    assert (ack.header.echo_seq, ack.header.echo_timestamp_us, ack.header.echo_hold_us) == (
+        4, 0, 0,
+    )  # fmt: skip
+    t = make_telemetry(
+        1, sample_index=0, sample_period_us=3000, sample_time_us=0, state=[0.0] * 7,
+        u_applied=[0.0, 0.0], battery_v=24.0, timestamp_us=3,
+    )  # fmt: skip
+    assert isinstance(t.payload, TelemetryPayload)
+    counters = (t.payload.commands_received, t.payload.commands_missed, t.payload.commands_rejected)
+    assert counters == (0, 0, 0)
+    assert (t.header.echo_timestamp_us, t.header.echo_hold_us, t.header.session) == (0, 0, 0)
+
+
+def test_the_replay_window_takes_sizes_1_to_4096() -> None:
+    assert ReplayWindow(4096).size == 4096 and ReplayWindow(1).size == 1
+    for bad in (0, 4097, True, 2.0):
+        with pytest.raises(ValueError):
+            ReplayWindow(bad)  # type: ignore[arg-type]
+
+
+def test_a_reset_window_forgets_every_seq_including_the_one_before_the_next() -> None:
+    w = ReplayWindow(64)
+    for seq in (20, 9, 10):
+        assert w.accept(seq)
+    w.reset()
+    assert w.newest is None
+    assert w.accept(10) and w.newest == 10
+    assert w.accept(9)  # nothing is marked seen after a reset but the seq accepted
+    assert not w.accept(9) and not w.accept(10)
+
+
+def test_the_replay_windows_memory_stays_within_its_size() -> None:
+    w = ReplayWindow(64)
+    for seq in [*range(1, 200), *range(300, 5000, 3)]:
+        w.accept(seq)
+        assert w._bitmap < 1 << 64  # the bits beyond the window are dropped, not kept
+
+
+def test_a_decode_error_says_its_reason_and_its_detail_only_when_there_is_one() -> None:
+    assert str(DecodeError(DropReason.TRUNCATED)) == "truncated"
+    assert DecodeError(DropReason.TRUNCATED).detail == ""
+    assert str(DecodeError(DropReason.BAD_CRC, "x")) == "bad_crc: x"
+
+
+def test_a_non_finite_float_is_refused_naming_its_packet_and_field() -> None:
+    for u1, u2, name in [(math.nan, 0.0, "u1"), (0.0, math.inf, "u2"), (-math.inf, 1.0, "u1")]:
+        with pytest.raises(ValueError, match=rf"^COMMAND\.{name} must be finite"):
+            encode(make_command(1, u1, u2, timestamp_us=0))
+    ack = make_hello_ack(
+        1, nonce=1, firmware_version=(0, 1, 0), capabilities=Capabilities(0),
+        sample_period_us=3000, watchdog_timeout_us=100_000, u_max=math.nan, session=1,
+        timestamp_us=0,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"^HELLO_ACK\.u_max must be finite"):
+        encode(ack)
+
+
+def _with_crc(body: bytes) -> bytes:
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_a_bare_header_of_an_unknown_type_is_a_bad_type_not_truncated() -> None:
+    header = bytearray(encode(make_command(1, 0.0, 0.0, timestamp_us=0))[:HEADER_SIZE])
+    header[3] = 9
+    with pytest.raises(DecodeError) as err:
+        decode(bytes(header))
+    assert err.value.reason is DropReason.BAD_TYPE
+
+
+def test_a_payload_length_with_its_high_byte_set_is_a_bad_length() -> None:
+    data = bytearray(encode(make_command(1, 0.0, 0.0, timestamp_us=0))[:-4])
+    data[7] = 1  # 256 + 12
+    with pytest.raises(DecodeError) as err:
+        decode(_with_crc(bytes(data)))
+    assert err.value.reason is DropReason.BAD_LENGTH
+
+
+def test_signing_changes_only_the_signed_bit_of_the_header_flags() -> None:
+    header = Header(1, 0, flags=HeaderFlags(0x80))
+    packet = Packet(header, CommandPayload(0.0, 0.0, CommandFlags.ENABLE))
+    plain = decode(encode(packet)).header.flags
+    signed = decode(encode(packet, key=KEY), key=KEY).header.flags
+    assert signed == plain | HeaderFlags.SIGNED and not plain & HeaderFlags.SIGNED
