@@ -6,9 +6,9 @@
     python tests/mutation/run.py --keep DIR --report-only # re-read a kept campaign
 
 What is mutated: identification/, control/, link/protocol.py, robot/firmware.py,
-runtime/loop.py and the supervisor (runtime/safety.py, and the guards of runtime/service.py:
-the per-tick safety checks, the loss guard, the reset-storm counter, FAULT, e-stop, the start
-refusal and the shutdown's zero volts). One campaign per module (CAMPAIGNS), one after the
+runtime/loop.py and the supervisor (runtime/supervisor.py: the guards, the per-tick check,
+the reset-storm window and the start's refusal; runtime/safety.py: the state machine). One
+campaign per module (CAMPAIGNS), one after the
 other, each with the fast unit tests of its module (without the `slow` ones and the
 hypothesis-driven closed-loop runs); mutmut runs, for each mutant, only those of them that
 call the mutated function (its stats run records which), fastest first, up to the first
@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import json
 import os
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -45,18 +47,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 EQUIVALENT = Path(__file__).resolve().parent / "equivalent.txt"
 MUTMUT = [sys.executable, "-m", "mutmut"]
-
-# the guard code of runtime/service.py: its other methods (frames, snapshots, gains, the
-# thread) are not the supervisor's and are not run
-SERVICE_GUARDS = (
-    "_safety_checks",
-    "_heavy_loss",
-    "_count_identifier_resets",
-    "_fault",
-    "_apply_estop",
-    "_run_action",
-    "_shutdown",
-)
 
 
 @dataclass(frozen=True)
@@ -73,15 +63,19 @@ CAMPAIGNS = {
     "identification": Campaign(
         ("src/hd2ctl/identification/*",),
         ("hd2ctl.identification.*",),
-        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py", "tests/unit/test_engine.py",
-         "-k", "not commands_are_finite"),
+        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py",
+         "tests/unit/test_learned_input_gains.py", "tests/unit/test_delay.py",
+         "tests/unit/test_engine.py", "-k", "not commands_are_finite"),
     ),
     "control": Campaign(
         ("src/hd2ctl/control/*",),
         ("hd2ctl.control.*",),
         ("tests/unit/test_kinematic.py", "tests/unit/test_super_twisting.py",
          "tests/unit/test_inverse_optimal.py", "tests/unit/test_gains.py",
-         "tests/unit/test_reference.py", "tests/unit/test_engine.py",
+         "tests/unit/test_super_twisting_kinematic.py", "tests/unit/test_reference.py",
+         "tests/unit/test_pi_speed.py", "tests/unit/test_path.py",
+         "tests/unit/test_path_spec.py", "tests/unit/test_registry.py",
+         "tests/unit/test_engine.py",
          "-k", "not commands_are_finite"),
     ),
     "link.protocol": Campaign(
@@ -92,7 +86,7 @@ CAMPAIGNS = {
     "robot.firmware": Campaign(
         ("src/hd2ctl/robot/firmware.py",),
         ("hd2ctl.robot.firmware.*",),
-        ("tests/unit/test_firmware_behaviour.py",),
+        ("tests/unit/test_firmware_behaviour.py", "tests/unit/test_firmware_contract.py"),
     ),
     "runtime.loop": Campaign(
         ("src/hd2ctl/runtime/loop.py",),
@@ -100,14 +94,14 @@ CAMPAIGNS = {
         ("tests/unit/test_fixed_period_loop.py",),
     ),
     "supervisor": Campaign(
-        ("src/hd2ctl/runtime/safety.py", "src/hd2ctl/runtime/service.py"),
-        (
-            "hd2ctl.runtime.safety.*",
-            *(f"hd2ctl.runtime.service.xǁControlServiceǁ{g}__mutmut_*" for g in SERVICE_GUARDS),
-        ),
-        ("tests/unit/test_supervisor.py",),
+        ("src/hd2ctl/runtime/supervisor.py", "src/hd2ctl/runtime/safety.py"),
+        ("hd2ctl.runtime.supervisor.*", "hd2ctl.runtime.safety.*"),
+        ("tests/unit/test_supervisor.py", "tests/unit/test_state_machine.py"),
     ),
 }  # fmt: skip
+
+
+_MESSAGE_LINES = (r"^\s*raise \w+\(",)  # raise ValueError(f"... {bound} ...")
 
 
 def _scratch_copy(dest: Path, campaign: Campaign) -> None:
@@ -126,6 +120,10 @@ def _scratch_copy(dest: Path, campaign: Campaign) -> None:
     lines += [f"    {m}" for m in campaign.files]
     lines += ["pytest_add_cli_args_test_selection="]
     lines += [f"    {t}" for t in campaign.tests]
+    # the message of a raised error is text, not behaviour: its condition is mutated, the
+    # words and numbers of the message are not (mutmut skips an expression that starts on a
+    # line matching a pattern, and everything inside it)
+    lines += ["do_not_mutate_patterns=", *(f"    {p}" for p in _MESSAGE_LINES)]
     lines += ["pytest_add_cli_args=", "    -p", "    no:cacheprovider", "    -m", "    not slow"]
     lines += ["    --hypothesis-profile=mutation", ""]
     (dest / "setup.cfg").write_text("\n".join(lines), encoding="utf-8")
@@ -144,6 +142,30 @@ def _module(name: str) -> str:
     """hd2ctl.runtime.loop.xǁFixedPeriodLoopǁwait__mutmut_3 -> hd2ctl.runtime.loop"""
     m = re.match(r"(.*?)\.x(?:_|ǁ)", name)
     return m.group(1) if m else name
+
+
+_DIFFS = """
+import json, sys
+from mutmut.__main__ import find_mutant
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+out = {}
+for name in json.load(sys.stdin):
+    try:
+        out[name] = get_diff_for_mutant(name, path=find_mutant(name).path)
+    except Exception as exc:  # a mutant mutmut cannot show: say so, keep the others
+        out[name] = f"+ ({type(exc).__name__}: {exc})"
+json.dump(out, sys.stdout)
+"""
+
+
+def _diffs(work: Path, names: list[str]) -> dict[str, str]:
+    """Each mutant's diff (what ``mutmut show`` prints), from one process for all of them."""
+    res = subprocess.run(
+        [sys.executable, "-c", _DIFFS], cwd=work, input=json.dumps(names),
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    diffs: dict[str, str] = json.loads(res.stdout)
+    return diffs
 
 
 def report(works: list[tuple[Path, Campaign]]) -> int:
@@ -182,56 +204,85 @@ def report(works: list[tuple[Path, Campaign]]) -> int:
           f"{n - total['killed'] - total['equivalent']:>7} {score:>7.1%}")  # fmt: skip
     print(f"\nstatuses: {dict(sum(per.values(), Counter()))}")
     print(f"\n{len(survivors)} not killed and not explained as equivalent:")
+    diffs: dict[str, str] = {}
+    for work in {where[name] for name, _ in survivors}:
+        diffs.update(_diffs(work, [name for name, _ in survivors if where[name] == work]))
     for name, st in survivors:
-        diff = subprocess.run(
-            [*MUTMUT, "show", name], cwd=where[name], capture_output=True, text=True
-        ).stdout
         changed = [
-            ln for ln in diff.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
+            ln
+            for ln in diffs.get(name, "").splitlines()
+            if ln[:1] in "+-" and ln[:3] not in ("+++", "---")
         ]
         print(f"  {name} [{st}]: " + " | ".join(s.strip() for s in changed))
     return 0 if score >= 0.9 else 1
+
+
+class _LoadSampler(threading.Thread):
+    """The 1-minute load average every 15 s while a campaign runs (its min and max)."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.samples = [os.getloadavg()[0]]
+        self._stop = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop.wait(15.0):
+            self.samples.append(os.getloadavg()[0])
+
+    def stop(self) -> tuple[float, float]:
+        self._stop.set()
+        self.samples.append(os.getloadavg()[0])
+        return min(self.samples), max(self.samples)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", action="append", default=[], choices=list(CAMPAIGNS))
     ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--nice", type=int, default=0, help="niceness of mutmut (default 0)")
     ap.add_argument("--keep", type=Path, help="run in (and keep) DIR/<campaign>")
     ap.add_argument("--report-only", action="store_true", help="only report the kept DIR")
     args = ap.parse_args(argv)
     names = args.only or list(CAMPAIGNS)
-    base = args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))
+    base = (args.keep or Path(tempfile.mkdtemp(prefix="hd2ctl-mutation-"))).resolve()
     works = [(base / name, CAMPAIGNS[name]) for name in names]
     if args.report_only:
         return report(works)
-    load0 = os.getloadavg()
+    # one numba cache for every campaign: the kernels are compiled once, by the first stats
+    # run, and every later process (and every forked mutant) loads them from it
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(base / "numba-cache")}
     t0 = time.monotonic()
     codes = []
+    timing = []
     for name, (work, campaign) in zip(names, works, strict=True):
         if work.exists():
             shutil.rmtree(work)
         work.mkdir(parents=True)
         _scratch_copy(work, campaign)
         t1 = time.monotonic()
-        run = subprocess.run(
-            ["nice", "-n", "19", *MUTMUT, "run", "--max-children", str(args.max_children),
-             *campaign.mutants],
-            cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        print(f"{name}: mutmut exit {run.returncode}, {(time.monotonic() - t1) / 60:.1f} min",
+        sampler = _LoadSampler()
+        sampler.start()
+        with open(work / "mutmut.log", "w", encoding="utf-8") as log:
+            run = subprocess.run(
+                ["nice", "-n", str(args.nice), *MUTMUT, "run", "--max-children",
+                 str(args.max_children), *campaign.mutants],
+                cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env,
+            )  # fmt: skip
+        lo, hi = sampler.stop()
+        minutes = (time.monotonic() - t1) / 60
+        timing.append((name, minutes, lo, hi))
+        print(f"{name}: mutmut exit {run.returncode}, {minutes:.1f} min, load {lo:.1f}-{hi:.1f}",
               file=sys.stderr, flush=True)  # fmt: skip
         if run.returncode != 0:
-            print(run.stderr[-3000:], file=sys.stderr)
+            tail = (work / "mutmut.log").read_text(encoding="utf-8", errors="replace")[-3000:]
+            print(tail, file=sys.stderr)
         codes.append(run.returncode)
     wall = time.monotonic() - t0
-    load1 = os.getloadavg()
     code = report(works)
-    print(
-        f"\nmutmut: {wall / 60:.1f} min wall at nice 19 with {args.max_children} children on "
-        f"{os.cpu_count()} cores; load average (1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/"
-        f"{load0[2]:.1f} before, {load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} after; in {base}"
-    )
+    print(f"\nmutmut at nice {args.nice}, {args.max_children} children, {os.cpu_count()} cores:")
+    for name, minutes, lo, hi in timing:
+        print(f"  {name:<16} {minutes:5.1f} min wall, load average (1 min) {lo:.1f}-{hi:.1f}")
+    print(f"  {'all':<16} {wall / 60:5.1f} min wall; in {base}")
     if args.keep is None:
         shutil.rmtree(base, ignore_errors=True)
     return code if not any(codes) else max(codes)
