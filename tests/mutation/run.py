@@ -59,13 +59,21 @@ class Campaign:
     tests: tuple[str, ...]
 
 
+# closed-loop runs of seconds each (a simulation scenario, an engine switch, a convergence
+# run): every mutant they reach would run them all (a path mutant that survives ran 60 to
+# 250 s of them at load 10-20); the unit tests of each law and the engine's short runs stay
+_NOT_CLOSED_LOOP_RUNS = (
+    "not commands_are_finite and not simulation_scenario and not ideal_unicycle_converges"
+    " and not bumpless"
+)
+
 CAMPAIGNS = {
     "identification": Campaign(
         ("src/hd2ctl/identification/*",),
         ("hd2ctl.identification.*",),
         ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py",
          "tests/unit/test_learned_input_gains.py", "tests/unit/test_delay.py",
-         "tests/unit/test_engine.py", "-k", "not commands_are_finite"),
+         "tests/unit/test_engine.py", "-k", _NOT_CLOSED_LOOP_RUNS),
     ),
     "control": Campaign(
         ("src/hd2ctl/control/*",),
@@ -76,7 +84,7 @@ CAMPAIGNS = {
          "tests/unit/test_pi_speed.py", "tests/unit/test_path.py",
          "tests/unit/test_path_spec.py", "tests/unit/test_registry.py",
          "tests/unit/test_engine.py",
-         "-k", "not commands_are_finite"),
+         "-k", _NOT_CLOSED_LOOP_RUNS),
     ),
     "link.protocol": Campaign(
         ("src/hd2ctl/link/protocol.py",),
@@ -185,23 +193,25 @@ def report(works: list[tuple[Path, Campaign]]) -> int:
     survivors = []
     for name, st in sorted(status.items()):
         kind = "killed" if st in ("killed", "timeout") else st
-        if kind != "killed" and name in equivalent:
+        if kind not in ("killed", "not checked") and name in equivalent:
             kind = "equivalent"
         per[_module(name)][kind] += 1
-        if kind not in ("killed", "equivalent"):
+        if kind not in ("killed", "equivalent", "not checked"):
             survivors.append((name, st))
+    # a campaign stopped before its end leaves mutants "not checked": they are counted apart
+    # (not run) and the score is over the mutants run
     total = Counter[str]()
-    print(f"{'module':<36} {'mutants':>7} {'killed':>7} {'equiv.':>7} {'other':>7} {'score':>7}")
-    for mod, c in sorted(per.items()):
-        total.update(c)
+    print(f"{'module':<36} {'mutants':>7} {'not run':>7} {'killed':>7} {'equiv.':>7} "
+          f"{'other':>7} {'score':>7}")  # fmt: skip
+    for mod, c in [*sorted(per.items()), ("all", total)]:
+        if mod != "all":
+            total.update(c)
         n = sum(c.values())
-        other = n - c["killed"] - c["equivalent"]
-        score = c["killed"] / (n - c["equivalent"]) if n > c["equivalent"] else 1.0
-        print(f"{mod:<36} {n:>7} {c['killed']:>7} {c['equivalent']:>7} {other:>7} {score:>7.1%}")
-    n = sum(total.values())
-    score = total["killed"] / (n - total["equivalent"]) if n > total["equivalent"] else 1.0
-    print(f"{'all':<36} {n:>7} {total['killed']:>7} {total['equivalent']:>7} "
-          f"{n - total['killed'] - total['equivalent']:>7} {score:>7.1%}")  # fmt: skip
+        run = n - c["not checked"]
+        other = run - c["killed"] - c["equivalent"]
+        score = c["killed"] / (run - c["equivalent"]) if run > c["equivalent"] else 1.0
+        print(f"{mod:<36} {n:>7} {c['not checked']:>7} {c['killed']:>7} {c['equivalent']:>7} "
+              f"{other:>7} {score:>7.1%}")  # fmt: skip
     print(f"\nstatuses: {dict(sum(per.values(), Counter()))}")
     print(f"\n{len(survivors)} not killed and not explained as equivalent:")
     diffs: dict[str, str] = {}
