@@ -83,6 +83,7 @@ CAMPAIGNS = {
          "tests/unit/test_super_twisting_kinematic.py", "tests/unit/test_reference.py",
          "tests/unit/test_pi_speed.py", "tests/unit/test_path.py",
          "tests/unit/test_path_spec.py", "tests/unit/test_registry.py",
+         "tests/unit/test_controller_blocks.py",
          "tests/unit/test_engine.py",
          "-k", _NOT_CLOSED_LOOP_RUNS),
     ),
