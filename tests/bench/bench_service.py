@@ -4,6 +4,14 @@ per-stage timings and CPU use of the control loop, at T = 3 ms and 1 ms, without
 
     python tests/bench/bench_service.py [--seconds 60] [--periods 0.003 0.001] [--clients 10]
                                         [--watchdog 0.5] [--storm-misses 1000000]
+                                        [--profile DIR [--profile-seconds 10]]
+
+The whole tick's and each stage's median and p99 are exact, over the last 4096 ticks of the
+window (GET /api/loop ``recent_ns``, perf_counter_ns per tick; a service without it gives
+the log-bucket figures since the start, marked "bucketed"). Each case ends with the issue's
+targets (docs/benchmarks.md) beside its figures. With --profile, py-spy records the control
+process of every case for --profile-seconds after the measurement (never during it: its
+sampling stops the process) into DIR/flame-T<ms>-c<clients>.svg.
 
 Each case starts `hd2ctl serve` (embedded emulator, recording on) afresh, starts a run on the
 figure-eight profile, waits 2 s, then measures for --seconds: the loop figures are the
@@ -19,6 +27,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import platform
 import sys
@@ -26,6 +35,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import websockets
@@ -114,6 +124,20 @@ def bare_loop(period: float, seconds: float) -> tuple[float, float, float, float
     return med, p99, top, late
 
 
+def profile(pid: int, seconds: float, out: Path) -> str:
+    """py-spy's flame graph of the control process (native frames too)."""
+    import shutil
+    import subprocess
+
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    res = subprocess.run(
+        [spy, "record", "--native", "--pid", str(pid), "--duration", str(round(seconds)),
+         "--rate", "250", "--nonblocking", "--format", "flamegraph", "--output", str(out)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    return f"py-spy -> {out} (exit {res.returncode}) {res.stderr.strip().splitlines()[-1:]}"
+
+
 def run_case(
     period: float,
     n_clients: int,
@@ -121,6 +145,8 @@ def run_case(
     watchdog: float,
     storm_misses: int,
     realtime_priority: int = 0,
+    profile_to: Path | None = None,
+    profile_seconds: float = 10.0,
 ) -> dict[str, object]:
     env = {
         "HD2CTL_ROBOT_WATCHDOG": str(watchdog),
@@ -153,6 +179,7 @@ def run_case(
         cpu = {k: (cpu_seconds(p) - cpu0[k]) / wall for k, p in pids.items()}
         loop = c.get("/api/loop").json()
         st = c.get("/api/status").json()
+        spy = profile(pids["control"], profile_seconds, profile_to) if profile_to else None
         stop.set()
         if th is not None:
             th.join(3)
@@ -167,7 +194,61 @@ def run_case(
             "predicted_samples": st["predicted_samples"],
             "ticks_without_sample": st["ticks_without_sample"],
             "ipc_dropped": st.get("ipc_dropped"),
+            "profile": spy,
         }
+
+
+def _stage_figures(lp: dict[str, Any]) -> tuple[dict[str, tuple[float, float]], str]:
+    """Each stage's and the tick's (median, p99) in us: exact over the recent ticks, or the
+    log-bucket figures since the start (a service before recent_ns)."""
+    recent = lp.get("recent_ns") or {}
+    if recent:
+        figs = {k: (v["median_ns"] / 1e3, v["p99_ns"] / 1e3) for k, v in recent.items()}
+        return figs, f"exact, last {lp.get('recent_ticks')} ticks"
+    figs = {k: (v["median"] * 1e6, v["p99"] * 1e6) for k, v in lp["stages_s"].items()}
+    figs["tick"] = (sum(m for m, _ in figs.values()), lp["tick_duration_p99_s"] * 1e6)
+    return figs, "bucketed since the start; tick median = sum of the stage medians"
+
+
+def report(r: dict[str, Any], period: float, n: int, bare_missed: float) -> None:
+    lp = r["loop"]
+    lat = lp["lateness_s"]
+    cpu = r["cpu"]
+    missed = lp["missed_fraction"]
+    print(
+        f"T={period * 1e3:.0f} ms clients={n:2d} state={r['state']}: ticks={lp['ticks']}"
+        f" lateness median={lat['median'] * 1e6:.0f} us p99={lat['p99'] * 1e6:.0f} us"
+        f" max={lat['max'] * 1e3:.1f} ms missed={missed * 100:.3f} %"
+        f" (bare loop {bare_missed * 100:.3f} %, +{(missed - bare_missed) * 100:.3f} points)"
+        f" | CPU control={cpu['control'] * 100:.0f} % api={cpu['api'] * 100:.0f} %"
+        f" emulator={cpu.get('emulator', 0) * 100:.0f} %"
+        f" | frames/client/s={r['frames_per_client_per_s']:.0f}"
+        f" ipc_dropped={r['ipc_dropped']}",
+        flush=True,
+    )
+    figs, how = _stage_figures(lp)
+    print(
+        f"    stages median/p99 us ({how}): "
+        + ", ".join(f"{k} {m:.1f}/{p:.1f}" for k, (m, p) in figs.items())
+    )
+    tick_med, tick_p99 = figs.get("tick", (math.nan, math.nan))
+    checks = []
+    if period <= 0.001:
+        checks += [
+            f"tick median {tick_med:.1f} < 60 us: {'yes' if tick_med < 60 else 'NO'}",
+            f"tick p99 {tick_p99:.1f} < 250 us: {'yes' if tick_p99 < 250 else 'NO'}",
+            f"missed <= bare + 0.2 points: {'yes' if missed <= bare_missed + 0.002 else 'NO'}",
+            f"control CPU < 30 %: {'yes' if cpu['control'] < 0.30 else 'NO'}",
+        ]
+    elif n > 0:
+        checks += [
+            f"lateness p99 {lat['p99'] * 1e3:.3f} < 0.3 ms: {'yes' if lat['p99'] < 3e-4 else 'NO'}",
+            f"missed {missed * 100:.3f} < 0.05 %: {'yes' if missed < 5e-4 else 'NO'}",
+        ]
+    if checks:
+        print("    targets (issue 12): " + "; ".join(checks))
+    if r.get("profile"):
+        print(f"    {r['profile']}")
 
 
 def main() -> None:
@@ -197,6 +278,8 @@ def main() -> None:
         help="service.realtime_priority: the control thread SCHED_FIFO at this priority "
         "(0 = off, the default; needs root or CAP_SYS_NICE)",
     )
+    ap.add_argument("--profile", type=Path, help="py-spy flame graphs into this directory")
+    ap.add_argument("--profile-seconds", type=float, default=10.0)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     print(f"machine: {machine()}; load average before: {os.getloadavg()}")
@@ -215,30 +298,16 @@ def main() -> None:
             flush=True,
         )
         for n in (0, args.clients):
+            out = None
+            if args.profile is not None:
+                args.profile.mkdir(parents=True, exist_ok=True)
+                out = args.profile / f"flame-T{period * 1e3:g}ms-c{n}.svg"
             r = run_case(
-                period, n, args.seconds, args.watchdog, args.storm_misses, args.realtime_priority
-            )
+                period, n, args.seconds, args.watchdog, args.storm_misses,
+                args.realtime_priority, out, args.profile_seconds,
+            )  # fmt: skip
             results.append(r)
-            lp = r["loop"]
-            lat = lp["lateness_s"]  # type: ignore[index]
-            stages = lp["stages_s"]  # type: ignore[index]
-            cpu = r["cpu"]
-            print(
-                f"T={period * 1e3:.0f} ms clients={n:2d} state={r['state']}: ticks={lp['ticks']}"
-                f" lateness median={lat['median'] * 1e6:.0f} us p99={lat['p99'] * 1e6:.0f} us"
-                f" max={lat['max'] * 1e3:.1f} ms missed={lp['missed_fraction'] * 100:.3f} %"
-                f" | CPU control={cpu['control'] * 100:.0f} % api={cpu['api'] * 100:.0f} %"  # type: ignore[index]
-                f" emulator={cpu.get('emulator', 0) * 100:.0f} %"  # type: ignore[union-attr]
-                f" | frames/client/s={r['frames_per_client_per_s']:.0f}"
-                f" ipc_dropped={r['ipc_dropped']}",
-                flush=True,
-            )
-            print(
-                "    stages median/p99 us: "
-                + ", ".join(
-                    f"{k} {v['median'] * 1e6:.0f}/{v['p99'] * 1e6:.0f}" for k, v in stages.items()
-                )
-            )
+            report(r, period, n, late)
     print(f"load average after: {os.getloadavg()}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))

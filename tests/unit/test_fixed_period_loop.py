@@ -223,7 +223,7 @@ def test_loop_stats_dict_has_the_documented_keys() -> None:
     d = loop.stats().as_dict()
     assert set(d) == {
         "period_s", "ticks", "late_ticks", "missed_deadlines", "missed_fraction", "lateness_s",
-        "lateness_histogram", "stages_s", "tick_duration_p99_s",
+        "lateness_histogram", "stages_s", "tick_duration_p99_s", "recent_ns", "recent_ticks",
     }  # fmt: skip
     assert (d["period_s"], d["ticks"], d["late_ticks"]) == (PERIOD, 3, 3)
     assert (d["missed_deadlines"], d["missed_fraction"]) == (
@@ -233,3 +233,29 @@ def test_loop_stats_dict_has_the_documented_keys() -> None:
     back = LoopStats.from_dict({}, 0.004)
     assert (back.late_ticks, back.missed_deadlines, back.tick_duration_p99) == (0, 0, 0.0)
     assert back.stages == {} and back.lateness_max == 0.0
+
+
+def test_recent_stage_figures_are_exact_nanoseconds_over_the_last_ticks() -> None:
+    """The per-tick record: the engine's split durations come back to the nanosecond, the
+    window keeps only the last RECENT_TICKS ticks, and a stage never timed has no entry."""
+    from hd2ctl.runtime.loop import RECENT_TICKS
+
+    loop = FixedPeriodLoop(PERIOD)
+    loop.start(time.perf_counter())
+    for k in range(RECENT_TICKS + 100):
+        loop.advance()
+        loop.stage("read")
+        # identify: k ns; after the window has turned, the first 100 are gone
+        loop.split("identify", k * 1e-9, "control", 2e-6)
+        loop.end_tick()
+    recent, n = loop.recent()
+    assert n == RECENT_TICKS
+    ident = recent["identify"]
+    assert ident["max_ns"] == RECENT_TICKS + 99
+    assert ident["median_ns"] == 100 + RECENT_TICKS // 2 - 1  # method="lower"
+    assert recent["control"] == {"median_ns": 2000, "p99_ns": 2000, "max_ns": 2000}
+    assert "write" not in recent and "publish" not in recent
+    assert recent["tick"]["median_ns"] >= recent["read"]["median_ns"] > 0
+    figures = loop.stats().message()
+    assert figures.recent_ticks == RECENT_TICKS
+    assert figures.recent_ns["control"].p99_ns == 2000

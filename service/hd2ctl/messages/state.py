@@ -162,6 +162,15 @@ class StageFigures(_Message, frozen=True):
     count: float
 
 
+class RecentFigures(_Message, frozen=True):
+    """One stage's (or the whole tick's) duration over the last ``recent_ticks`` ticks, ns,
+    exact: median, p99 and max."""
+
+    median_ns: int
+    p99_ns: int
+    max_ns: int
+
+
 class LoopFigures(_Message, frozen=True, kw_only=True):
     """GET /api/loop: the loop's timing since the start (runtime/loop.py)."""
 
@@ -174,6 +183,14 @@ class LoopFigures(_Message, frozen=True, kw_only=True):
     lateness_histogram: tuple[HistogramBucket, ...] = ()
     stages_s: dict[str, StageFigures] = {}
     tick_duration_p99_s: float = 0.0
+    recent_ns: Annotated[
+        dict[str, RecentFigures],
+        Meta(
+            description="read, identify, control, write, publish and tick over the last "
+            "recent_ticks ticks, ns"
+        ),
+    ] = {}
+    recent_ticks: int = 0
 
 
 class ReferenceLimits(_Message, frozen=True):

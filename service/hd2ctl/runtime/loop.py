@@ -15,19 +15,27 @@ skipped (counted, never run late one after another), as ros2_control does.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from hd2ctl.messages import LoopFigures
 from hd2ctl.runtime.histogram import LogHistogram
 
 STAGES = ("read", "identify", "control", "write", "publish")
+# the columns of the per-tick record (runtime/loop.py ``recent``): each stage, then the tick
+RECENT_COLUMNS = (*STAGES, "tick")
+RECENT_TICKS = 4096  # ticks kept at nanosecond resolution (4 s at 1 ms)
+_COLUMN = {name: i for i, name in enumerate(RECENT_COLUMNS)}
+_NCOL = len(RECENT_COLUMNS)
 
 # Lateness histogram bucket edges, s: 0, 10 us, 20 us, 50 us, ... 50 ms, then +inf.
 HISTOGRAM_EDGES = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2)
@@ -54,6 +62,8 @@ class LoopStats:
     histogram: tuple[tuple[float, int], ...]
     stages: dict[str, dict[str, float]]
     tick_duration_p99: float
+    recent: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    recent_ticks: int = 0
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], period: float) -> LoopStats:
@@ -75,6 +85,8 @@ class LoopStats:
             ),
             stages={k: dict(v) for k, v in d.get("stages_s", {}).items()},
             tick_duration_p99=float(d.get("tick_duration_p99_s", 0.0)),
+            recent={k: dict(v) for k, v in d.get("recent_ns", {}).items()},
+            recent_ticks=int(d.get("recent_ticks", 0)),
         )
 
     def message(self) -> LoopFigures:
@@ -99,6 +111,8 @@ class LoopStats:
             ],
             "stages_s": self.stages,
             "tick_duration_p99_s": self.tick_duration_p99,
+            "recent_ns": self.recent,
+            "recent_ticks": self.recent_ticks,
         }
 
 
@@ -141,11 +155,16 @@ class FixedPeriodLoop:
         self._lateness = LogHistogram()
         self._durations = LogHistogram()
         self._stages = {s: LogHistogram() for s in STAGES}
-        self._tick_start = 0.0
         self.last_lateness = 0.0
         self.last_skipped = 0  # periods skipped before the current tick
-        self._stage_t = 0.0
-        self._current: dict[str, float] = {}
+        # this tick's stage durations, ns (-1: not timed this tick), and the last
+        # RECENT_TICKS ticks' rows (stages, then the whole tick) in one preallocated array:
+        # nothing is allocated per tick but the ints themselves
+        self._tick_start_ns = 0
+        self._stage_ns = 0
+        self._current = [-1] * _NCOL
+        self._recent = array("q", bytes(8 * RECENT_TICKS * _NCOL))
+        self._recent_n = 0
         self._recent_missed: deque[float] = deque(maxlen=1000)  # times of missed deadlines
 
     def start(self, now: float | None = None) -> None:
@@ -218,29 +237,57 @@ class FixedPeriodLoop:
         self._lateness.add(lateness)
         self.last_lateness = lateness
         # the stages are timed on the real clock, whatever the deadlines' clock
-        self._tick_start = self._stage_t = time.perf_counter()
-        self._current = {}
+        self._tick_start_ns = self._stage_ns = time.perf_counter_ns()
+        current = self._current
+        for i in range(_NCOL):
+            current[i] = -1
 
     def stage(self, name: str) -> None:
         """Mark the end of stage ``name`` (one of STAGES) within the current tick."""
-        now = time.perf_counter()
-        self._current[name] = now - self._stage_t
-        self._stage_t = now
+        now = time.perf_counter_ns()
+        self._current[_COLUMN[name]] = now - self._stage_ns
+        self._stage_ns = now
 
     def split(self, first: str, first_s: float, second: str, second_s: float) -> None:
         """Record two stages whose durations were measured by the caller (the engine)."""
-        self._current[first] = first_s
-        self._current[second] = second_s
-        self._stage_t = time.perf_counter()
+        self._current[_COLUMN[first]] = round(first_s * 1e9)
+        self._current[_COLUMN[second]] = round(second_s * 1e9)
+        self._stage_ns = time.perf_counter_ns()
 
     def end_tick(self) -> float:
         """Close the tick; returns its duration, s."""
-        now = time.perf_counter()
-        for name, d in self._current.items():
-            self._stages[name].add(d)
-        duration = now - self._tick_start
+        now = time.perf_counter_ns()
+        current = self._current
+        current[-1] = duration_ns = now - self._tick_start_ns
+        for i, name in enumerate(STAGES):
+            d = current[i]
+            if d >= 0:
+                self._stages[name].add(d * 1e-9)
+        duration = duration_ns * 1e-9
         self._durations.add(duration)
+        row = (self._recent_n % RECENT_TICKS) * _NCOL
+        recent = self._recent
+        for i in range(_NCOL):
+            recent[row + i] = current[i]
+        self._recent_n += 1
         return duration
+
+    def recent(self) -> tuple[dict[str, dict[str, int]], int]:
+        """Each stage's and the whole tick's median, p99 and max over the last RECENT_TICKS
+        ticks, ns, exact (not to the bucket), and how many ticks they cover. Safe from
+        another thread: it copies the array first (a row the loop is writing meanwhile may
+        be mixed, one of 4096)."""
+        n = min(self._recent_n, RECENT_TICKS)
+        rows = np.frombuffer(self._recent, dtype=np.int64).reshape(RECENT_TICKS, _NCOL)[:n].copy()
+        out: dict[str, dict[str, int]] = {}
+        for i, name in enumerate(RECENT_COLUMNS):
+            col = rows[:, i]
+            col = col[col >= 0]
+            if col.size == 0:
+                continue
+            med, p99 = np.percentile(col, (50, 99), method="lower")
+            out[name] = {"median_ns": int(med), "p99_ns": int(p99), "max_ns": int(col.max())}
+        return out, n
 
     def missed_in_last(self, seconds: float) -> int:
         """Missed-deadline events in the last ``seconds`` (for the deadline-storm guard)."""
@@ -258,6 +305,7 @@ class FixedPeriodLoop:
         lat = self._lateness
         scheduled = self.ticks + self.missed
         edges = (*HISTOGRAM_EDGES, math.inf)
+        recent, recent_ticks = self.recent()
         return LoopStats(
             period_s=self.period,
             ticks=self.ticks,
@@ -279,4 +327,6 @@ class FixedPeriodLoop:
                 for name, h in self._stages.items()
             },
             tick_duration_p99=self._durations.quantile(0.99),
+            recent=recent,
+            recent_ticks=recent_ticks,
         )
