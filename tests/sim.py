@@ -18,7 +18,6 @@ from hd2ctl.messages import (
     ReferenceState,
     Request,
     Status,
-    encode,
 )
 from hd2ctl.robot.firmware import FirmwareConfig
 from hd2ctl.robot.impairments import ImpairmentConfig
@@ -118,15 +117,14 @@ class SimulatedService:
 
 class LocalHandle:
     """The API's ControlHandle (api/app.py) on a SimulatedService in this process: what
-    api/client.py's ControlClient is for the control process. Frames reach its hub encoded,
-    as they do from the control process."""
+    api/client.py's ControlClient is for the control process. Its hub reads the service's
+    telemetry ring, as the API process's reads the control process's."""
 
     def __init__(self, sim: SimulatedService) -> None:
         self._sim = sim
         self.config = sim.config
         self.T = sim.service.T
-        self.hub = FrameHub()
-        sim.service.attach(_HubSink(self.hub))
+        self.hub = FrameHub(sim.service.frames)
 
     def submit(self, request: Request) -> Future[Outcome]:
         return self._sim.service.submit(request)
@@ -149,14 +147,3 @@ class LocalHandle:
     @property
     def events(self) -> tuple[Event, ...]:
         return self._sim.service.events
-
-
-class _HubSink:
-    def __init__(self, hub: FrameHub) -> None:
-        self._hub = hub
-
-    def tick(self, frame: Frame) -> None:
-        self._hub.publish(encode(frame))
-
-    def event(self, event: Event) -> None:
-        pass

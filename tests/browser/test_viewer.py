@@ -24,7 +24,7 @@ from browser_helpers import (
 from websockets.sync.client import connect
 
 from hd2ctl.api.hub import FrameHub
-from hd2ctl.messages import Frame, FrameLink, FrameLoop, encode
+from hd2ctl.messages import Frame, FrameLink, FrameLoop
 from hd2ctl.viewer.scene import pose_of, start_viewer, yaw_quaternion
 from support import Service
 
@@ -108,33 +108,31 @@ def _frame(
     x_used: tuple[float, ...],
     xhat: tuple[float | None, ...],
     ref: tuple[float, ...],
-) -> bytes:
-    """A frame as the control process sends it (the parts the viewer reads set)."""
+) -> Frame:
+    """A frame as the control process writes it (the parts the viewer reads set)."""
     zeros = (0.0,) * 7
-    return encode(
-        Frame(
-            k=k,
-            t=k * 0.003,
-            state="RUNNING",
-            controller="inverse_optimal",
-            x=x,
-            x_used=x_used,
-            xhat=xhat,
-            e_ident=zeros,
-            ref=ref,
-            e_track=(0.0, 0.0, 0.0),
-            ref_used=ref,
-            t_used=None,
-            chi2_ref=(0.0, 0.0),
-            u=(0.0, 0.0),
-            saturated=False,
-            lost=x is None,
-            horizon=0,
-            delay_ticks=0,
-            action_lag_s=None,
-            link=FrameLink("OK", None, None, None, None, None),
-            loop=FrameLoop(0.0, 0),
-        )
+    return Frame(
+        k=k,
+        t=k * 0.003,
+        state="RUNNING",
+        controller="inverse_optimal",
+        x=x,
+        x_used=x_used,
+        xhat=xhat,
+        e_ident=zeros,
+        ref=ref,
+        e_track=(0.0, 0.0, 0.0),
+        ref_used=ref,
+        t_used=None,
+        chi2_ref=(0.0, 0.0),
+        u=(0.0, 0.0),
+        saturated=False,
+        lost=x is None,
+        horizon=0,
+        delay_ticks=0,
+        action_lag_s=None,
+        link=FrameLink("OK", None, None, None, None, None),
+        loop=FrameLoop(0.0, 0),
     )
 
 

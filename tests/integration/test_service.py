@@ -516,3 +516,56 @@ def test_the_largest_reference_the_schema_allows_is_applied_and_answered(
             "points",
         ]
     reset_to_idle(svc)
+
+
+def test_websocket_frames_through_the_ring_are_the_recordings_ticks_and_the_memory_goes(
+    tmp_path: Path,
+) -> None:
+    """The telemetry ring end to end: a WebSocket client at full rate (read by the API
+    process from the shared memory) gets every tick in order, each frame equal to the
+    recording's tick of the same k (read by the control process's recorder from the same
+    ring); the ring's shared memory is unlinked when the service stops."""
+    from mcap.reader import make_reader
+    from websockets.sync.client import connect
+
+    shm = Path("/dev/shm")
+    before = set(shm.glob("hd2ctl-frames-*"))
+    ws_frames: list[dict[str, Any]] = []
+    dropped = 0
+    with (
+        emulator() as emu,
+        service(tmp_path, "--robot", f"127.0.0.1:{emu.port}") as svc,
+        svc.client() as c,
+    ):
+        assert len(set(shm.glob("hd2ctl-frames-*")) - before) == 1  # the control process's
+        start_running(c)
+        c.put("/api/reference", json={"mode": "profile", "profile": "sinusoid"})
+        with connect(svc.url.replace("http", "ws") + "/ws/telemetry?rate=0") as ws:
+            hello = json.loads(ws.recv(5))
+            assert hello["every"] == 1
+            t_end = time.monotonic() + 1.5
+            while time.monotonic() < t_end:
+                msg = json.loads(ws.recv(5))
+                ws_frames += msg["frames"]
+                dropped = msg["dropped"]
+        c.post("/api/run", json={"action": "stop"})
+        listed = svc.wait_until(
+            lambda: [r for r in c.get("/api/recordings").json() if r["complete"]], timeout=8
+        )
+        path = tmp_path / "run.mcap"
+        path.write_bytes(c.get(listed[0]["url"]).content)
+    assert set(shm.glob("hd2ctl-frames-*")) - before == set()
+    with path.open("rb") as f:
+        ticks = {
+            (t := json.loads(m.data))["k"]: t
+            for _, _, m in make_reader(f).iter_messages(topics=["/tick"])
+        }
+    ks = [f["k"] for f in ws_frames]
+    assert len(ks) > 300  # 1.5 s at 3 ms
+    # in order; a gap only where the stream said it dropped frames (none on an idle machine)
+    assert ks == sorted(ks) and ks[-1] - ks[0] + 1 == len(ks) + dropped, (dropped, len(ks))
+    common = [k for k in ks if k in ticks]
+    assert len(common) > 0.9 * len(ks)
+    by_k = {f["k"]: f for f in ws_frames}
+    assert all(by_k[k] == ticks[k] for k in common)
+    assert any(f["state"] == "RUNNING" and f["x"] is not None for f in ws_frames)

@@ -2,9 +2,10 @@
 requests, read the newest figures and events, the telemetry hub; over the socket pair of
 runtime/ipc.py, in the message set (hd2ctl/messages).
 
-A reader thread receives the control process's datagrams: every frame's bytes go into the
-local FrameHub (WebSocket clients and the viewer read from there), snapshots replace the
-cached figures, answers complete the futures that :meth:`ControlClient.submit` returned.
+A reader thread receives the control process's datagrams: the ready message names the
+telemetry ring (messages/ring.py) the local FrameHub attaches (WebSocket clients and the
+viewer read the frames from there), snapshots replace the cached figures, answers complete
+the futures that :meth:`ControlClient.submit` returned.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from hd2ctl.config import ServiceConfig
 from hd2ctl.messages import (
     Applied,
     Event,
-    FramesBatch,
     FromControl,
     GainsState,
     LinkStats,
@@ -45,6 +45,7 @@ from hd2ctl.messages import (
     encode,
 )
 from hd2ctl.messages.control import ERRORS
+from hd2ctl.messages.ring import FrameRing
 from hd2ctl.messages.wire import DecodeError, union_decoder
 
 log = logging.getLogger(__name__)
@@ -127,7 +128,7 @@ class ControlClient:
 
     # --- the reader thread ------------------------------------------------------------------
     def _read(self) -> None:
-        read = union_decoder(FramesBatch | FromControl)
+        read = union_decoder(FromControl)
         while True:
             try:
                 data = self._sock.recv(MAX_DATAGRAM)
@@ -140,10 +141,7 @@ class ControlClient:
             except DecodeError as exc:
                 log.error("the control process sent a datagram that is not a message: %s", exc)
                 continue
-            if isinstance(msg, FramesBatch):
-                for frame in msg.frames:
-                    self.hub.publish(frame)
-            elif isinstance(msg, Snapshot):
+            if isinstance(msg, Snapshot):
                 with self._lock:
                     self._snapshot = merge_snapshot(self._snapshot, msg, self._applied)
                 self._merge_events(msg.events)
@@ -151,6 +149,11 @@ class ControlClient:
             elif isinstance(msg, Applied | Rejected):
                 self._answer(msg)
             elif isinstance(msg, Ready):
+                if msg.frames_ring is not None:
+                    try:
+                        self.hub.attach(FrameRing.attach(msg.frames_ring))
+                    except (OSError, ValueError) as exc:
+                        log.error("cannot read the control process's telemetry ring: %s", exc)
                 self._ready.set()
         with self._lock:
             for pending in self._pending.values():
@@ -267,6 +270,7 @@ class ControlClient:
                 self._proc.kill()
                 self._proc.wait()
         self._sock.close()
+        self.hub.close()
 
 
 __all__ = ["ControlClient", "ControlProcessError", "Outcome", "merge_snapshot"]

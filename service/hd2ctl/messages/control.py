@@ -2,8 +2,8 @@
 (runtime/ipc.py, docs/architecture.md).
 
 API -> control: :class:`RequestMessage` (one request, tagged by ``kind``), :class:`Teleop`
-(a driver's command, no reply) and :class:`Shutdown`. control -> API: :class:`Ready`,
-:class:`~hd2ctl.messages.frames.FramesBatch` (every tick's frame, batched every 5 ms),
+(a driver's command, no reply) and :class:`Shutdown`. control -> API: :class:`Ready` (with
+the name of the telemetry ring, messages/ring.py, through which every tick's frame goes),
 :class:`Snapshot` (10 Hz), :class:`Applied` and :class:`Rejected` (the answer to one
 request).
 
@@ -147,7 +147,11 @@ class Shutdown(_Datagram, frozen=True, tag="shutdown"):
 
 
 class Ready(_Datagram, frozen=True, tag="ready"):
+    """The loop runs; ``frames_ring``: the shared memory of its telemetry ring
+    (messages/ring.py), which the API process attaches to read the frames."""
+
     link_address: str | None
+    frames_ring: str | None = None
 
 
 class Applied(_Datagram, frozen=True, tag="applied", kw_only=True):

@@ -1,47 +1,50 @@
-"""What the loop publishes, built from its parts: one telemetry frame per tick
-(:func:`build_frame`) and the status (:func:`build_status`), as messages of the message set
-(hd2ctl/messages)."""
+"""What the loop publishes, from its parts: one telemetry record per tick into the telemetry
+ring (:func:`write_frame`, messages/ring.py: the frame's layout, no message built in the
+tick) and the status (:func:`build_status`, a message of the message set)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from types import MappingProxyType
 from typing import Any
-
-import numpy as np
 
 from hd2ctl.control.kinematic import wrap_angle
 from hd2ctl.link.monitor import LinkCapture
 from hd2ctl.link.protocol import StatusFlags
 from hd2ctl.messages import (
-    Frame,
-    FrameLink,
-    FrameLoop,
     Geometry,
     PathProgress,
     Status,
     TeleopFigures,
 )
+from hd2ctl.messages.ring import FrameRing
 from hd2ctl.runtime.counters import Counters
 from hd2ctl.runtime.engine import TickOutput
 from hd2ctl.types import Command, Reference
 
-__all__ = ["address_text", "build_frame", "build_status", "status_flags", "wire_vector"]
+__all__ = ["address_text", "build_status", "status_flags", "write_frame"]
 
 _NO_LINK: Mapping[str, Any] = MappingProxyType({})
 
 
-def wire_vector(values: Any) -> tuple[float, ...]:
-    """A vector for a frame: floats rounded to 9 decimals (a non-finite one stays so, and is
-    null on the wire: the NaN rule, messages/wire.py)."""
-    return tuple([round(v, 9) for v in np.asarray(values, dtype=np.float64).tolist()])
+_NAN7 = (math.nan,) * 7
+_ASCII: dict[str, bytes] = {}  # the state, controller and link-state names, encoded once
 
 
-def _reference(r: Reference) -> tuple[float, ...]:
-    return wire_vector((r.x_r, r.y_r, r.theta_r, r.v_r, r.omega_r))
+def _ascii(name: str) -> bytes:
+    b = _ASCII.get(name)
+    if b is None:
+        b = _ASCII[name] = name.encode("ascii")
+    return b
 
 
-def build_frame(
+def _opt(v: float | None) -> float:
+    return math.nan if v is None else v
+
+
+def write_frame(
+    ring: FrameRing,
     *,
     k: int,
     t: float,
@@ -55,47 +58,50 @@ def build_frame(
     capture: LinkCapture | None,
     lateness_s: float,
     missed: int,
-) -> Frame:
-    """Tick ``k`` at service time ``t``: the engine's output, the reference of now, the command
-    sent; ``now``: the tick's instant on the link's clock (``t_used`` is relative to it);
-    ``capture``: the newest 10 Hz link capture (its scalars), None before the first."""
+) -> int:
+    """Tick ``k`` at service time ``t`` into the telemetry ring (messages/ring.py): the
+    engine's output, the reference of now, the command sent; ``now``: the tick's instant on
+    the link's clock (``t_used`` is relative to it); ``capture``: the newest 10 Hz link
+    capture (its scalars), None before the first. One struct.pack_into of the record, no
+    message built; its index. The readers round and null (ring.frame_of) as the frame
+    always has."""
     x = out.x_used
     # the tracking error the controller acts on: the reference and the state estimate of
     # the same instant (t_used: the sample's, or the command's action instant) in the
     # timed schemes, the reference of now against x_used otherwise
     r = out.ref_used or reference
-    e_track = (r.x_r - x[0], r.y_r - x[1], wrap_angle(r.theta_r - x[2]))
     link = _NO_LINK if capture is None else capture.scalars
-    return Frame(
-        k=k,
-        t=round(t, 6),
-        state=state,
-        controller=out.controller,
-        x=None if out.sample is None else wire_vector(out.sample),
-        x_used=wire_vector(x),
-        xhat=wire_vector(out.xhat_sample),
-        e_ident=wire_vector(out.ident_error),
-        ref=_reference(reference),
-        e_track=wire_vector(e_track),
-        ref_used=_reference(r),
-        t_used=round(out.t_used - now, 6),  # NaN when the scheme does not place it: null
-        chi2_ref=wire_vector(chi2_ref),
-        u=wire_vector(command.u),
-        saturated=command.saturated,
-        lost=out.sample is None,
-        horizon=out.horizon,
-        delay_ticks=out.delay_ticks,
-        action_lag_s=None if out.action_lag_s is None else round(out.action_lag_s, 6),
-        link=FrameLink(
-            state=link_state,
-            rtt_s=link.get("rtt_last_s"),
-            loss_down=link.get("down_loss_window"),
-            loss_up=link.get("up_loss_window"),
-            jitter_s=link.get("jitter_s"),
-            age_s=link.get("age_last_s"),
-        ),
-        loop=FrameLoop(round(lateness_s, 7), missed),
-    )
+    lag = out.action_lag_s
+    u = command.u
+    return ring.write(
+        k,
+        t,
+        _ascii(state),
+        _ascii(out.controller),
+        out.sample is None,
+        command.saturated,
+        *(_NAN7 if out.sample is None else out.sample.tolist()),
+        *x.tolist(),
+        *out.xhat_sample.tolist(),
+        *out.ident_error.tolist(),
+        reference.x_r, reference.y_r, reference.theta_r, reference.v_r, reference.omega_r,
+        r.x_r - x[0], r.y_r - x[1], wrap_angle(r.theta_r - x[2]),
+        r.x_r, r.y_r, r.theta_r, r.v_r, r.omega_r,
+        out.t_used - now,  # NaN when the scheme does not place it: null
+        float(chi2_ref[0]), float(chi2_ref[1]),
+        float(u[0]), float(u[1]),
+        out.horizon,
+        out.delay_ticks,
+        math.nan if lag is None else lag,
+        _ascii(link_state),
+        _opt(link.get("rtt_last_s")),
+        _opt(link.get("down_loss_window")),
+        _opt(link.get("up_loss_window")),
+        _opt(link.get("jitter_s")),
+        _opt(link.get("age_last_s")),
+        lateness_s,
+        missed,
+    )  # fmt: skip
 
 
 def address_text(addr: tuple[str, int] | None) -> str | None:

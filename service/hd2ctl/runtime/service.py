@@ -11,7 +11,8 @@ threads (the worker's request receiver, its snapshot thread) talk to it in two w
   safe to read from anywhere.
 
 One tick (docs/architecture.md): drain requests -> read the newest telemetry -> engine tick
-(identify, control) -> write the command -> publish the frame (the sinks) -> the guards.
+(identify, control) -> write the command -> publish the frame (a record in the telemetry
+ring, messages/ring.py) -> the guards.
 Its jobs are the service's parts: the requests (runtime/requests.py), the supervisor's guards
 (runtime/supervisor.py), the frame and status builders (runtime/frames.py).
 """
@@ -47,10 +48,11 @@ from hd2ctl.messages import (
     Request,
     Status,
 )
+from hd2ctl.messages.ring import FrameRing
 from hd2ctl.runtime.counters import Counters
 from hd2ctl.runtime.engine import TickOutput
 from hd2ctl.runtime.factory import ControllerSettings, build_engine, warm_up
-from hd2ctl.runtime.frames import build_frame, build_status
+from hd2ctl.runtime.frames import build_status, write_frame
 from hd2ctl.runtime.loop import FixedPeriodLoop, LoopStats
 from hd2ctl.runtime.phase import PhaseLock
 from hd2ctl.runtime.references import ReferenceGenerator, ReferenceLimits
@@ -60,19 +62,27 @@ from hd2ctl.runtime.supervisor import Fault, Supervisor
 from hd2ctl.runtime.teleop import TeleopCommand
 from hd2ctl.types import Command, Geometry, Measurement
 
-__all__ = ["ControlService", "Outcome", "TickSink"]
+__all__ = ["ControlService", "EventSink", "Outcome", "TickSink"]
 
 log = logging.getLogger(__name__)
 
 EVENTS_KEPT = 500
 
 
-class TickSink(Protocol):
-    """Something fed every tick's frame and every event, in the loop thread; must not block."""
-
-    def tick(self, frame: Frame) -> None: ...
+class EventSink(Protocol):
+    """Something fed every event, in the loop thread; must not block (the worker's
+    recording feed, which reads the frames from the telemetry ring at its own pace)."""
 
     def event(self, event: Event) -> None: ...
+
+
+class TickSink(EventSink, Protocol):
+    """Something fed every tick's frame too, in the loop thread; must not block. The live
+    service attaches none (its readers read the telemetry ring at their own pace): a frame
+    sink costs the tick a frame read back from the ring (a simulation's collector,
+    tests/sim.py)."""
+
+    def tick(self, frame: Frame) -> None: ...
 
 
 class ControlService:
@@ -84,16 +94,21 @@ class ControlService:
         robot: RobotPort,
         *,
         clock: Callable[[], float] | None = None,
+        frames: FrameRing | None = None,
     ) -> None:
         """``robot``: the link to the robot (runtime/factory.py ``build_link``) or a simulated
         one (robot/simulated.py). ``clock``: one clock for everything, s (a simulation's
         virtual clock; the service then runs by :meth:`tick`, without its thread); by default
-        time.monotonic for the service's time and time.perf_counter for the deadlines."""
+        time.monotonic for the service's time and time.perf_counter for the deadlines.
+        ``frames``: the telemetry ring every tick writes its frame into (the worker's, in
+        shared memory; by default one in this process's memory)."""
         self.config = config
         self.link = robot
+        self.frames = frames if frames is not None else FrameRing.local()
         self._mono = clock or time.monotonic
         self._perf = clock or time.perf_counter
         self._sinks: list[TickSink] = []
+        self._event_sinks: list[EventSink] = []
         self.T = config.service.period
         self.geometry = Geometry(config.robot.r, config.robot.R)
         ctl = config.control
@@ -154,8 +169,13 @@ class ControlService:
     # --- life cycle (any thread) ------------------------------------------------------------
     def attach(self, sink: TickSink) -> None:
         """Add a consumer of every frame and event, called in the loop thread (before start):
-        it must only queue (the worker's frame sink does)."""
+        it must only queue."""
         self._sinks.append(sink)
+        self._event_sinks.append(sink)
+
+    def attach_events(self, sink: EventSink) -> None:
+        """Add a consumer of every event only, called in the loop thread (before start)."""
+        self._event_sinks.append(sink)
 
     def start(self, timeout: float = 10.0) -> None:
         self._thread = threading.Thread(target=self._thread_main, name="hd2ctl-control")
@@ -362,7 +382,8 @@ class ControlService:
         self.loop.stage("write")
 
         self._count(out, samples)
-        frame = build_frame(
+        index = write_frame(
+            self.frames,
             k=self.loop.ticks,
             t=t,
             state=str(self.machine.state),
@@ -376,8 +397,11 @@ class ControlService:
             lateness_s=self.loop.last_lateness,
             missed=self.loop.missed,
         )
-        for sink in self._sinks:
-            sink.tick(frame)
+        if self._sinks:
+            frame = self.frames.read_frame(index)
+            assert frame is not None  # this thread wrote it a moment ago
+            for sink in self._sinks:
+                sink.tick(frame)
         self.loop.stage("publish")
         fault = self.supervisor.check(
             t,
@@ -423,7 +447,7 @@ class ControlService:
         ev = msgspec.structs.replace(event, seq=self._event_seq)
         self._event_seq += 1
         self.events = (*self.events[-(EVENTS_KEPT - 1) :], ev)
-        for sink in self._sinks:
+        for sink in self._event_sinks:
             sink.event(ev)
 
     def _publish_status(self) -> Status:

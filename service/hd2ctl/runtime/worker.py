@@ -33,7 +33,6 @@ from hd2ctl.config import ServiceConfig, config_json_schema, parse_address
 from hd2ctl.messages import (
     Applied,
     Event,
-    Frame,
     GainsState,
     Ready,
     ReferenceState,
@@ -47,6 +46,7 @@ from hd2ctl.messages import (
     ToControl,
     encode,
 )
+from hd2ctl.messages.ring import FrameRing, RingReader, frame_of
 from hd2ctl.messages.wire import DecodeError, union_decoder
 from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
@@ -57,46 +57,42 @@ from hd2ctl.runtime.service import ControlService, Outcome
 log = logging.getLogger("hd2ctl.worker")
 
 SNAPSHOT_PERIOD_S = 0.1
+FRAME_SLOTS = 4096  # the telemetry ring: 4 s at 1 ms
 
 
-class _FrameSink:
-    """The one frame pipeline: every frame to the API process in batches and, with every
-    event, to the recording, off the loop thread.
+class _RecordingFeed:
+    """The recording's reader of the telemetry ring, off the loop thread.
 
-    The loop thread only puts the frame (or event) on a queue (:meth:`tick`, :meth:`event`,
-    never block). A thread of its own looks at the queue every ``POLL_S``, encodes each
-    frame once and sends what is there as ``{"type": "frames", "frames": [...]}`` datagrams of
-    at most ``BATCH`` frames, without blocking: a datagram the API process has no room for is
-    dropped and its frames counted in :attr:`dropped`. The same bytes go to the recording
-    (``recording``, runtime/recording.py), with the events, in the loop's order: the state
-    events open and close its files, and the recorder writes the bytes as they are (its
-    writer thread is the only other one a frame passes on its way to the disk). Encoding in
-    the loop thread cost about a tenth of the control process's CPU at 1 ms (py-spy), on the
-    tick's own time; polling rather than a blocking get() keeps this thread from being
-    woken, and handed the GIL, on every tick.
+    The loop thread writes every frame into the ring (messages/ring.py) and only puts each
+    event on a queue, stamped with the number of frames written before it (:meth:`event`,
+    never blocks). A thread of its own looks every ``POLL_S``, reads the frames written since
+    (a :class:`~hd2ctl.messages.ring.RingReader`), encodes each once and hands frames and
+    events to the recording (runtime/recording.py) in the loop's order: the state events
+    open and close its files. A feed that falls a whole ring behind skips to the newest
+    frames (counted in :attr:`missed`); it never delays the loop. Polling rather than a
+    blocking get() keeps this thread from being woken, and handed the GIL, on every tick.
     """
 
     POLL_S = 0.005
-    BATCH = 16
 
-    def __init__(self, sender: DatagramSender, recording: RecordingSwitch | None = None) -> None:
-        self._sender = sender
+    def __init__(self, ring: FrameRing, recording: RecordingSwitch) -> None:
+        self._ring = ring
+        self._reader = RingReader(ring, start=ring.written)
         self._recording = recording
-        self._queue: queue.SimpleQueue[Frame | Event] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[int, Event]] = queue.SimpleQueue()
         self._stop = threading.Event()
-        self.dropped = 0
-        self._thread = threading.Thread(target=self._main, name="hd2ctl-frames", daemon=True)
+        self._thread = threading.Thread(target=self._main, name="hd2ctl-recording", daemon=True)
         self._thread.start()
 
-    def tick(self, frame: Frame) -> None:
-        self._queue.put(frame)
+    @property
+    def missed(self) -> int:
+        return self._reader.missed
 
     def event(self, event: Event) -> None:
-        if self._recording is not None:  # the API process gets events in the snapshots
-            self._queue.put(event)
+        self._queue.put((self._ring.written, event))
 
     def close(self) -> None:
-        """Send what is queued, then stop the thread."""
+        """Record what is written and queued, then stop the thread."""
         self._stop.set()
         self._thread.join(2.0)
 
@@ -108,39 +104,27 @@ class _FrameSink:
                 return
 
     def _flush(self) -> None:
-        batch: list[bytes] = []
-        recording = self._recording
-        for item in drain(self._queue):  # polled (telemetry.drain), not woken per tick
-            if isinstance(item, Event):
-                if recording is not None:
-                    recording.event(item)
-                continue
-            # one encode per frame, not one for the batch: the C encoder holds the GIL for the
-            # whole call, so this lets the loop thread in between frames
-            data = encode(item)
-            frame = item
-            if recording is not None:
-                recording.tick(frame, data)
-            batch.append(data)
-            if len(batch) == self.BATCH:
-                self._send(batch)
-                batch = []
-        if batch:
-            self._send(batch)
+        for before, event in drain(self._queue):  # polled, not woken per tick
+            self._frames(before)
+            self._recording.event(event)
+        self._frames(self._ring.written)
 
-    def _send(self, batch: list[bytes]) -> None:
-        data = b'{"type":"frames","frames":[' + b",".join(batch) + b"]}"
-        if not self._sender.send_bytes(data):
-            self.dropped += len(batch)
+    def _frames(self, end: int) -> None:
+        """The frames up to (not including) index ``end`` to the recording."""
+        reader, recording = self._reader, self._recording
+        while reader.cursor < end:
+            for values in reader.poll(limit=min(end - reader.cursor, 256)):
+                frame = frame_of(values)
+                recording.tick(frame, encode(frame))
 
 
-def _stamped(status: Status, frames: _FrameSink, feed: RecordingSwitch | None) -> Status:
+def _stamped(status: Status, frames: _RecordingFeed | None, feed: RecordingSwitch | None) -> Status:
     """The status with what only the control process knows: the recording in progress,
-    the frames the API process had no room for, this process's pid."""
+    the frames the recording missed (a whole ring behind), this process's pid."""
     return msgspec.structs.replace(
         status,
         recording_id=None if feed is None else feed.current_id,
-        ipc_dropped=frames.dropped,
+        ipc_dropped=0 if frames is None else frames.missed,
         control_pid=os.getpid(),
     )
 
@@ -148,7 +132,7 @@ def _stamped(status: Status, frames: _FrameSink, feed: RecordingSwitch | None) -
 def _reply(
     service: ControlService,
     sender: DatagramSender,
-    frames: _FrameSink,
+    frames: _RecordingFeed | None,
     feed: RecordingSwitch | None,
     request_id: int,
     events_after: int,
@@ -180,7 +164,7 @@ def _reply(
 def _snapshots(
     service: ControlService,
     sender: DatagramSender,
-    frames: _FrameSink,
+    frames: _RecordingFeed | None,
     feed: RecordingSwitch | None,
     stop: threading.Event,
 ) -> None:
@@ -221,8 +205,24 @@ def run_worker(
     gone (``api_pid`` is no longer this process's parent)."""
     _realtime_below(config.service.realtime_priority)
     sender = DatagramSender(sock.dup())
-    service = ControlService(config, build_link(config, robot))
+    ring = FrameRing.create(FRAME_SLOTS)  # the frames, for the API process and the recorder
+    try:
+        return _run(config, robot, sock, api_pid, sender, ring)
+    finally:
+        ring.close()  # unlinks it (the resource tracker does if this process is killed)
+
+
+def _run(
+    config: ServiceConfig,
+    robot: tuple[str, int],
+    sock: socket.socket,
+    api_pid: int,
+    sender: DatagramSender,
+    ring: FrameRing,
+) -> int:
+    service = ControlService(config, build_link(config, robot), frames=ring)
     feed = None
+    frames: _RecordingFeed | None = None
     if config.service.record:
         feed = RecordingSwitch(
             Path(config.service.record_dir),
@@ -230,8 +230,9 @@ def run_worker(
             t0_unix_ns=service.t0_unix_ns,
             config_schema=config_json_schema(),
         )
-    frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
-    service.attach(frames)
+        frames = _RecordingFeed(ring, feed)
+    if frames is not None:
+        service.attach_events(frames)
     stopping = threading.Event()
 
     def _on_signal(signum: int, _frame: object) -> None:
@@ -240,7 +241,7 @@ def run_worker(
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)  # Ctrl-C reaches the whole group: stop cleanly
     service.start()
-    sender.send(Ready(service.status().link_address))
+    sender.send(Ready(service.status().link_address, frames_ring=ring.name))
     reporter = threading.Thread(
         target=_snapshots,
         args=(service, sender, frames, feed, stopping),
@@ -287,7 +288,8 @@ def run_worker(
     finally:
         stopping.set()
         service.stop()  # zero volts, then close the link
-        frames.close()
+        if frames is not None:
+            frames.close()
         if feed is not None:
             feed.close()
         log.info("control process stopped")
