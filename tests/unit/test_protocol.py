@@ -542,3 +542,37 @@ def test_hello_ack_carries_version_and_capabilities() -> None:
     assert (payload.firmware_major, payload.firmware_minor, payload.firmware_patch) == (1, 2, 3)
     assert payload.capabilities == Capabilities.ENCODERS
     assert payload.last_command_seq == NO_SEQ
+
+
+@pytest.mark.parametrize("key", [None, KEY])
+def test_the_in_place_command_encoder_gives_the_bytes_of_encode_and_reuses_its_buffer(
+    key: bytes | None,
+) -> None:
+    from hd2ctl.link.protocol import CommandEncoder
+
+    enc = CommandEncoder(key)
+    cases = [
+        (0, 0.0, 0.0, CommandFlags.ENABLE, 1, NO_SEQ, 0, 0, 0),
+        (7, 12.5, -3.25, CommandFlags.ESTOP, 2**40, 5, 2**33, 900, 0xDEADBEEF),
+        (0xFFFFFFFE, -1e6, 1e6, CommandFlags.CLEAR_ESTOP, 3, 0, 0, 2**32 - 1, 1),
+    ]
+    first = None
+    for seq, u1, u2, flags, ts, eseq, ets, hold, session in cases:
+        data = enc.encode(
+            seq, u1, u2, flags, timestamp_us=ts, echo_seq=eseq, echo_timestamp_us=ets,
+            echo_hold_us=hold, session=session,
+        )  # fmt: skip
+        packet = make_command(
+            seq, u1, u2, flags=flags, timestamp_us=ts, echo_seq=eseq, echo_timestamp_us=ets,
+            echo_hold_us=hold, session=session,
+        )  # fmt: skip
+        assert bytes(data) == encode(packet, key=key)
+        assert decode(bytes(data), key=key).payload == packet.payload
+        first = first or data
+        assert data is first  # one buffer, overwritten
+    with pytest.raises(ValueError, match="finite"):
+        enc.encode(1, math.nan, 0.0, 0, timestamp_us=1)
+    with pytest.raises(ValueError, match="NO_SEQ"):
+        enc.encode(NO_SEQ, 0.0, 0.0, 0, timestamp_us=1)
+    with pytest.raises(ValueError, match="cannot encode"):
+        enc.encode(1, 0.0, 0.0, 0, timestamp_us=-1)

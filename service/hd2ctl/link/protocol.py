@@ -38,6 +38,7 @@ __all__ = [
     "REPLAY_WINDOW_SIZE",
     "SIGNATURE_SIZE",
     "Capabilities",
+    "CommandEncoder",
     "CommandFlags",
     "CommandPayload",
     "DecodeError",
@@ -601,7 +602,7 @@ def _check_key(key: bytes | None) -> None:
         raise ValueError("an HMAC key must be non-empty bytes")
 
 
-def _sign(key: bytes, data: bytes) -> bytes:
+def _sign(key: bytes, data: bytes | memoryview) -> bytes:
     return hmac.digest(key, data, "sha256")[:SIGNATURE_SIZE]
 
 
@@ -713,6 +714,69 @@ def decode(
         seq, values[8], values[10], values[9], values[11], values[7], _HEADER_FLAG_TABLE[flags]
     )
     return _build_packet(header, layout.from_fields(values))
+
+
+class CommandEncoder:
+    """COMMAND packets encoded in place: one preallocated datagram buffer that every
+    :meth:`encode` overwrites (header, payload, CRC and, with a key, the signature: one
+    ``struct.pack_into``, no Header, payload or Packet object). The bytes are those of
+    :func:`encode` of the same :func:`make_command` (tests/unit/test_protocol.py checks it).
+    The buffer is reused: the caller sends it before the next :meth:`encode` (an asyncio
+    datagram transport copies what it cannot send at once; the simulated one copies too).
+    """
+
+    __slots__ = (
+        "_body", "_buf", "_crc_at", "_crc_view", "_key", "_payload_size", "_signed",
+        "_signed_view", "_size",
+    )  # fmt: skip
+
+    def __init__(self, key: bytes | None = None) -> None:
+        _check_key(key)
+        layout = _LAYOUTS[PacketType.COMMAND]
+        self._key = key
+        self._size = layout.size
+        self._crc_at = layout.crc_at
+        self._payload_size = layout.payload_size
+        self._signed = _SIGNED_BIT if key is not None else 0
+        self._buf = bytearray(layout.signed_size if key is not None else layout.size)
+        self._body = layout.body
+        # views made once: what the CRC covers, what the signature covers
+        self._crc_view = memoryview(self._buf)[: self._crc_at]
+        self._signed_view = memoryview(self._buf)[: self._size]
+
+    def encode(
+        self,
+        seq: int,
+        u1: float,
+        u2: float,
+        flags: int,
+        *,
+        timestamp_us: int,
+        echo_seq: int = NO_SEQ,
+        echo_timestamp_us: int = 0,
+        echo_hold_us: int = 0,
+        session: int = 0,
+    ) -> bytearray:
+        """The datagram of one COMMAND (the encoder's own buffer, valid until the next call).
+        Raises ValueError as :func:`encode` does (a non-finite voltage, a field out of range,
+        ``seq == NO_SEQ``)."""
+        if seq == NO_SEQ:
+            raise ValueError("seq 0xFFFFFFFF is reserved (NO_SEQ); use next_seq() to advance")
+        if not math.isfinite(u1 + u2):
+            _require_finite(PacketType.COMMAND, ("u1", "u2"), (u1, u2))
+        buf = self._buf
+        try:
+            self._body.pack_into(
+                buf, 0, MAGIC, PROTOCOL_VERSION, PacketType.COMMAND, self._signed, 0,
+                self._payload_size, seq, session, timestamp_us, echo_timestamp_us, echo_seq,
+                echo_hold_us, u1, u2, flags, 0,
+            )  # fmt: skip
+        except (struct.error, OverflowError, TypeError) as exc:
+            raise ValueError(f"cannot encode COMMAND: {exc}") from None
+        _U32.pack_into(buf, self._crc_at, zlib.crc32(self._crc_view))
+        if self._key is not None:
+            buf[self._size :] = _sign(self._key, self._signed_view)
+        return buf
 
 
 # ---------------------------------------------------------------------------------------

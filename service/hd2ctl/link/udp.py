@@ -45,6 +45,7 @@ from hd2ctl.link.clock import ClockEstimate
 from hd2ctl.link.monitor import Arrival, LinkMonitor, LinkState, MonitorConfig
 from hd2ctl.link.protocol import (
     NO_SEQ,
+    CommandEncoder,
     CommandFlags,
     DecodeError,
     DropReason,
@@ -55,7 +56,6 @@ from hd2ctl.link.protocol import (
     TelemetryPayload,
     decode,
     encode,
-    make_command,
     make_hello,
     next_seq,
 )
@@ -110,7 +110,7 @@ class DatagramTransport(Protocol):
     """What the link needs of a datagram transport: asyncio's, or an in-memory one (the
     simulated robot's, robot/simulated.py)."""
 
-    def sendto(self, data: bytes, addr: Address) -> None: ...
+    def sendto(self, data: bytes | bytearray, addr: Address) -> None: ...
 
     def is_closing(self) -> bool: ...
 
@@ -198,6 +198,7 @@ class RobotLink:
         self._transport: DatagramTransport | None = None
         self._robot: Address | None = None
         self._seq = 0
+        self._commands = CommandEncoder(cfg.key)
         self._session: int | None = None
         self._replay = ReplayWindow() if cfg.key is not None else None
         self._nonces: deque[int] = deque(maxlen=_NONCES_KEPT)
@@ -493,18 +494,18 @@ class RobotLink:
         if self._echo is not None:
             echo_seq, echo_ts, arrival = self._echo
             hold = min(_U32, max(0, now_us - arrival))
-        packet = make_command(
+        data = self._commands.encode(
             self._take_seq(),
             u1,
             u2,
-            flags=flags,
+            flags,
             timestamp_us=now_us,
             echo_seq=echo_seq,
             echo_timestamp_us=echo_ts,
             echo_hold_us=hold,
             session=self._session or 0,
-        )
-        if self._send(encode(packet, key=self.config.key)):
+        )  # in place: the link's one command buffer, sent before the next is encoded
+        if self._send(data):
             self.commands_sent += 1
             self.monitor.on_command_sent(now_us * 1e-6)
         else:
@@ -521,7 +522,7 @@ class RobotLink:
         self._seq = next_seq(seq)
         return seq
 
-    def _send(self, data: bytes) -> bool:
+    def _send(self, data: bytes | bytearray) -> bool:
         transport = self._transport
         if transport is None or self._robot is None or transport.is_closing():
             return False

@@ -75,7 +75,7 @@ class _MemoryTransport:
         self._robot = robot
         self._closing = False
 
-    def sendto(self, data: bytes, addr: Address) -> None:
+    def sendto(self, data: bytes | bytearray, addr: Address) -> None:
         if not self._closing:
             self._robot.uplink.submit(bytes(data), self._robot.clock())
 
