@@ -48,7 +48,11 @@ class SimulatedService:
         uplink: ImpairmentConfig | None = None,
         downlink: ImpairmentConfig | None = None,
         seed: int = 0,
+        collect: bool = True,
     ) -> None:
+        """``collect``: keep every tick's frame in :attr:`frames` (read back from the
+        telemetry ring each tick; a benchmark of the tick turns it off, as the live service
+        reads no frame in the tick)."""
         self.config = cfg = config or ServiceConfig()
         self.clock = VirtualClock()
         self.robot = SimulatedRobot(
@@ -63,7 +67,8 @@ class SimulatedService:
         )
         self.service = ControlService(cfg, self.robot, clock=self.clock)
         self.sink = _Collect()
-        self.service.attach(self.sink)
+        if collect:
+            self.service.attach(self.sink)
         asyncio.run(self.service.open())
 
     @property
@@ -78,11 +83,12 @@ class SimulatedService:
         """Service time, s."""
         return self.service.now()
 
-    def tick(self) -> Frame:
-        """Run the robot's side to the next deadline, then one tick there."""
+    def tick(self) -> Frame | None:
+        """Run the robot's side to the next deadline, then one tick there; its frame (None
+        when not collecting)."""
         self.robot.advance_to(self.service.next_tick_at)
         self.service.tick()
-        return self.frames[-1]
+        return self.frames[-1] if self.sink.frames else None
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds / self.service.T)):

@@ -132,7 +132,7 @@ def profile(pid: int, seconds: float, out: Path) -> str:
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     res = subprocess.run(
         [spy, "record", "--native", "--pid", str(pid), "--duration", str(round(seconds)),
-         "--rate", "250", "--nonblocking", "--format", "flamegraph", "--output", str(out)],
+         "--rate", "250", "--format", "flamegraph", "--output", str(out)],
         capture_output=True, text=True,
     )  # fmt: skip
     return f"py-spy -> {out} (exit {res.returncode}) {res.stderr.strip().splitlines()[-1:]}"

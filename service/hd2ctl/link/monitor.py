@@ -46,15 +46,14 @@ best state that has held that long.
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from operator import itemgetter
 from types import MappingProxyType
 from typing import Any, Final
 
 import numpy as np
-import numpy.typing as npt
 
 from hd2ctl.link.clock import ClockOffsetEstimator
 from hd2ctl.link.jitter import InterarrivalJitter
@@ -63,6 +62,7 @@ from hd2ctl.link.loss_test import LossCusum, LossTestConfig
 from hd2ctl.link.rtt import RttWindow
 from hd2ctl.link.sequence import Arrival, SequenceTracker
 from hd2ctl.link.uplink import UplinkCounters
+from hd2ctl.link.window import TimedWindow
 
 _P95_FRACTION: Final = 0.05
 
@@ -188,15 +188,12 @@ class LinkSnapshot:
         return d
 
 
-def _values(window: Sequence[tuple[float, float]]) -> npt.NDArray[np.float64]:
-    """The values of a window of (time, value) samples, as an array."""
-    return np.fromiter(map(itemgetter(1), window), dtype=np.float64, count=len(window))
-
-
-def _percentiles(window: Sequence[tuple[float, float]]) -> tuple[float, ...] | None:
-    if not window:
+def _percentiles(values: array[float]) -> tuple[float, ...] | None:
+    """min, median, p95, p99, max of a window's values (a copied column)."""
+    if not values:
         return None
-    return tuple(float(p) for p in np.percentile(_values(window), [0.0, 50.0, 95.0, 99.0, 100.0]))
+    window = np.frombuffer(values, dtype=np.float64)
+    return tuple(float(p) for p in np.percentile(window, [0.0, 50.0, 95.0, 99.0, 100.0]))
 
 
 def _fraction(num: float, den: float) -> float | None:
@@ -245,7 +242,7 @@ class LinkMonitor:
         self._resyncs = 0
         self._last_arrival: float | None = None
         # ages at ticks
-        self._ages: deque[tuple[float, float]] = deque(maxlen=n)
+        self._ages = TimedWindow(n)
         self._age_last: float | None = None
         self._ticks = 0
         self._stale_ticks = 0
@@ -343,7 +340,7 @@ class LinkMonitor:
         if self._last_arrival is not None:
             age = now - self._last_arrival + (self.rtt.one_way(now) or 0.0)
             self._age_last = age
-            self._ages.append((now, age))
+            self._ages.append(now, age)
         return self.update(now)
 
     # ----------------------------------------------------------- bookkeeping
@@ -361,8 +358,7 @@ class LinkMonitor:
         self.sequence.evict(horizon)
         self.uplink.evict(horizon)
         self.rtt.evict(horizon)
-        while self._ages and self._ages[0][0] < horizon:
-            self._ages.popleft()
+        self._ages.evict(horizon)
 
     # ------------------------------------------------------------------ state
 
@@ -466,18 +462,20 @@ class LinkMonitor:
             drops=MappingProxyType(dict(self._drops)),
             drops_total=sum(self._drops.values()),
         )
-        return LinkCapture(MappingProxyType(scalars), list(self.rtt.samples), list(self._ages))
+        # each window's values column as one array slice (C), not a list of tuples
+        rtt, ages = self.rtt.samples.values(), self._ages.values()
+        return LinkCapture(MappingProxyType(scalars), rtt, ages)
 
 
 @dataclass(frozen=True, slots=True)
 class LinkCapture:
     """The monitor's figures at one instant (:meth:`LinkMonitor.capture`): every
     :class:`LinkSnapshot` field but the window percentiles, which :meth:`snapshot` computes
-    from the copied (time, value) samples of the RTT and measurement-age windows."""
+    from the copied values of the RTT and measurement-age windows."""
 
     scalars: Mapping[str, Any]
-    rtt: list[tuple[float, float]]
-    ages: list[tuple[float, float]]
+    rtt: array[float]
+    ages: array[float]
 
     def snapshot(self) -> LinkSnapshot:
         rtt = _percentiles(self.rtt)

@@ -4,11 +4,11 @@ t_sent(echoed command) - hold``, no clock synchronisation needed; the one-way de
 
 from __future__ import annotations
 
-from collections import deque
-from operator import itemgetter
 from typing import Final
 
 import numpy as np
+
+from hd2ctl.link.window import TimedWindow
 
 __all__ = ["RttWindow"]
 
@@ -21,23 +21,23 @@ class RttWindow:
 
     def __init__(self, degraded_s: float, max_samples: int) -> None:
         self._degraded_s = degraded_s
-        self.samples: deque[tuple[float, float]] = deque(maxlen=max_samples)  # (t, rtt)
+        self.samples = TimedWindow(max_samples)  # (t, rtt)
         self.above = 0  # samples in the window above degraded_s
         self.last: float | None = None
         self.count = 0  # every sample since the start
         self._median_cache: tuple[float, float | None] = (0.0, None)  # (computed at, s)
 
     def add(self, now: float, rtt: float) -> None:
-        self.samples.append((now, rtt))
+        self.samples.append(now, rtt)
         self.last = rtt
         self.count += 1
         if rtt > self._degraded_s:
             self.above += 1
 
     def evict(self, horizon: float) -> None:
-        while self.samples and self.samples[0][0] < horizon:
-            _, rtt = self.samples.popleft()
-            if rtt > self._degraded_s:
+        samples = self.samples
+        while samples and samples.oldest_time() < horizon:
+            if samples.pop_oldest() > self._degraded_s:
                 self.above -= 1
 
     def one_way(self, now: float) -> float | None:
@@ -48,9 +48,6 @@ class RttWindow:
             return None
         t_cached, median = self._median_cache
         if median is None or now - t_cached >= _ONE_WAY_REFRESH_S or now < t_cached:
-            values = np.fromiter(
-                map(itemgetter(1), self.samples), dtype=np.float64, count=len(self.samples)
-            )
-            median = float(np.median(values))
+            median = float(np.median(np.frombuffer(self.samples.values(), dtype=np.float64)))
             self._median_cache = (now, median)
         return 0.5 * median

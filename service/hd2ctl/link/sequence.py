@@ -10,6 +10,7 @@ from enum import StrEnum
 from typing import Final
 
 from hd2ctl.link.loss_test import LossCusum
+from hd2ctl.link.window import TimedWindow
 
 __all__ = ["RESYNC_AFTER", "Arrival", "SequenceTracker"]
 
@@ -44,7 +45,7 @@ class SequenceTracker:
         self.duplicates = 0
         self.stale = 0
         self._stale_run = 0
-        self._window: deque[tuple[float, int]] = deque(maxlen=max_samples)  # (t, gap before)
+        self._window = TimedWindow(max_samples)  # (t, gap before)
         self._window_gaps = 0
         self._window_received = 0
         self.burst_count = 0
@@ -73,7 +74,7 @@ class SequenceTracker:
             self._seen = ((self._seen << delta) | 1) & ((1 << _SEEN_BITS) - 1)
             self._run_received += 1
             gap = delta - 1
-            self._window.append((now, gap))
+            self._window.append(now, gap)
             self._window_gaps += gap
             self._window_received += 1
             self._loss_test.update(gap, 1)
@@ -93,7 +94,7 @@ class SequenceTracker:
             self._seen |= bit
             self._run_received += 1
             self.reordered += 1
-            self._window.append((now, -1))
+            self._window.append(now, -1)
             self._window_gaps -= 1
             self._window_received += 1
             self._loss_test.update(-1, 1)  # it filled a gap counted as lost
@@ -113,9 +114,9 @@ class SequenceTracker:
 
     def evict(self, horizon: float) -> None:
         """Drop the window entries older than ``horizon``."""
-        while self._window and self._window[0][0] < horizon:
-            _, gap = self._window.popleft()
-            self._window_gaps -= gap
+        window = self._window
+        while window and window.oldest_time() < horizon:
+            self._window_gaps -= int(window.pop_oldest())
             self._window_received -= 1
         while self._bursts and self._bursts[0][0] < horizon:
             self._bursts.popleft()

@@ -4,9 +4,8 @@ from the counters' change since the first telemetry (cumulative) or across the w
 
 from __future__ import annotations
 
-from collections import deque
-
 from hd2ctl.link.loss_test import LossCusum
+from hd2ctl.link.window import TimedWindow
 
 __all__ = ["UplinkCounters"]
 
@@ -19,7 +18,7 @@ class UplinkCounters:
         self._base: tuple[int, int] | None = None
         self._prior: tuple[int, int] = (0, 0)
         self._last: tuple[int, int] = (0, 0)
-        self._window: deque[tuple[float, int, int]] = deque(maxlen=max_samples)
+        self._window = TimedWindow(max_samples, columns=2)  # (t, received, missed)
 
     def observe(self, now: float, received: int, missed: int) -> None:
         counters = (int(received), int(missed))
@@ -29,7 +28,7 @@ class UplinkCounters:
             dr, dm = counters[0] - self._last[0], counters[1] - self._last[1]
             self._loss_test.update(dm, dr)
         self._last = counters
-        self._window.append((now, *counters))
+        self._window.append(now, counters[0], counters[1])
 
     def reset(self) -> None:
         """A restarted robot counts from zero: keep the totals, forget the baseline."""
@@ -38,8 +37,9 @@ class UplinkCounters:
         self._window.clear()
 
     def evict(self, horizon: float) -> None:
-        while len(self._window) > 1 and self._window[0][0] < horizon:
-            self._window.popleft()
+        window = self._window
+        while len(window) > 1 and window.oldest_time() < horizon:
+            window.pop_oldest()
 
     def totals(self) -> tuple[int, int]:
         """(received, missed) since the start."""
@@ -53,6 +53,7 @@ class UplinkCounters:
         """(missed, received + missed) commands the robot counted within the window."""
         if len(self._window) < 2:
             return 0, 0
-        _, r0, m0 = self._window[0]
-        _, r1, m1 = self._window[-1]
+        w = self._window
+        r0, m0 = w.value(0, 0), w.value(0, 1)
+        r1, m1 = w.value(-1, 0), w.value(-1, 1)
         return int(m1 - m0), int((r1 - r0) + (m1 - m0))
