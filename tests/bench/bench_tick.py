@@ -14,9 +14,12 @@ in three ways, in one run:
   as the live loop does (caches and branch predictors cool down meanwhile);
 * cold at 3 T.
 
-The figures exclude the robot's side (the firmware model and the plant) but include the
-link's code on the in-memory transport. With --profile, cProfile of the warm ticks goes to
-OUT.prof (read it with python -m pstats).
+``service.tick`` is the same call timed from outside (what a tree without the loop's
+nanosecond record, before issue 12, can be compared on), and "its CPU time" the thread's CPU
+time over it (time.thread_time_ns: what a loaded machine's preemption does not inflate, to
+the clock's resolution). The figures exclude the robot's side (the firmware model and the
+plant) but include the link's code on the in-memory transport. With --profile, cProfile of
+the warm ticks goes to OUT.prof (read it with python -m pstats).
 """
 
 from __future__ import annotations
@@ -54,7 +57,10 @@ def _running(period: float, controller: str) -> SimulatedService:
             "control": {"controller": controller, "storm_misses": 1_000_000},
         }
     )
-    sim = SimulatedService(cfg, collect=False)  # the live loop reads no frame back
+    try:
+        sim = SimulatedService(cfg, collect=False)  # the live loop reads no frame back
+    except TypeError:  # a tree before the telemetry ring: its frames are built in the tick
+        sim = SimulatedService(cfg)
     sim.run_until(lambda: sim.service.link.monitor.state is LinkState.OK, timeout_s=5.0)
     sim.apply(RunAction("start"))
     sim.apply(SetReference(mode="profile", profile="figure_eight"))
@@ -65,11 +71,18 @@ def _running(period: float, controller: str) -> SimulatedService:
 
 def _measure(sim: SimulatedService, n: int, gap: float) -> dict[str, dict[str, int]]:
     """n ticks, each followed by a sleep-and-spin to ``gap`` s after its start (0: none);
-    the loop's exact figures over them."""
+    the loop's exact figures over them, and ``service.tick()`` timed from outside (the
+    tick, the loop's bookkeeping and the 10 Hz snapshot work after it), as "service.tick"."""
     service = sim.service
+    outside, cpu = [], []
     for _ in range(n):
         t0 = time.perf_counter()
-        sim.tick()
+        sim.robot.advance_to(service.next_tick_at)
+        c = time.thread_time_ns()
+        a = time.perf_counter_ns()
+        service.tick()
+        outside.append(time.perf_counter_ns() - a)
+        cpu.append(time.thread_time_ns() - c)
         if gap > 0:
             end = t0 + gap
             rest = end - time.perf_counter()
@@ -77,7 +90,15 @@ def _measure(sim: SimulatedService, n: int, gap: float) -> dict[str, dict[str, i
                 time.sleep(rest - 2e-4)
             while time.perf_counter() < end:
                 pass
-    recent, _ = service.loop.recent()
+    recent_of = getattr(service.loop, "recent", None)  # a tree before it: none
+    recent: dict[str, dict[str, int]] = recent_of()[0] if recent_of is not None else {}
+    for name, values in (("service.tick", outside), ("its CPU time", cpu)):
+        values.sort()
+        recent[name] = {
+            "median_ns": values[n // 2],
+            "p99_ns": values[int(0.99 * n)],
+            "max_ns": values[-1],
+        }
     return recent
 
 

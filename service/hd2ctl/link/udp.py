@@ -71,6 +71,7 @@ _NONCES_KEPT: Final = 8
 _PENDING_KEPT: Final = 256  # samples kept for read_all() between two ticks
 
 Address = tuple[str, int]
+_STATUS_BITS: Final = tuple((f, int(f)) for f in StatusFlags)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,43 +138,65 @@ def _measurement(packet: Packet, arrival: float, clock: ClockEstimate | None) ->
     )
 
 
-# asyncio's datagram transport reads one datagram per pass of the event loop; under a flood
-# (tests/faults/test_network.py: 5000 stranger datagrams a second) that is slower than they
-# come, the socket's buffer overflows and real telemetry is lost with the garbage. So each
-# wake-up drains what is queued, up to this many datagrams, and the buffer is enlarged.
+# one datagram per pass of the event loop (asyncio's datagram transport) is slower than a
+# flood (tests/faults/test_network.py: 5000 stranger datagrams a second): the socket's buffer
+# overflows and real telemetry is lost with the garbage. So each wake-up drains what is
+# queued, up to this many datagrams, and the buffer is enlarged.
 _DRAIN_MAX: Final = 256
 _RCVBUF_BYTES: Final = 1 << 20
 _MAX_DATAGRAM: Final = 65_535  # larger than any packet, so an oversized one is seen whole
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    """Hands every datagram to the link; nothing raised here reaches asyncio."""
+class _UdpEndpoint:
+    """The link's UDP socket on the control thread's event loop (the DatagramTransport the
+    link sends on). Receiving: each wake-up reads what is queued, up to ``_DRAIN_MAX``
+    datagrams, with ``recvfrom_into`` into one preallocated buffer, and hands the link a view
+    of it (asyncio's own datagram transport allocates a 256 KiB bytes object per datagram and
+    reads one per pass of the event loop). Sending goes straight to the non-blocking socket:
+    a command the kernel has no room for is counted, not queued behind newer ones. Nothing
+    raised here reaches the event loop."""
 
-    def __init__(self, link: RobotLink, sock: socket.socket) -> None:
+    def __init__(self, link: RobotLink, sock: socket.socket, loop: asyncio.AbstractEventLoop):
         self._link = link
-        self._sock = sock  # non-blocking, owned by the transport
+        self._sock = sock
+        self._loop = loop
+        self._buf = bytearray(_MAX_DATAGRAM)
+        self._view = memoryview(self._buf)
+        self._closing = False
+        loop.add_reader(sock.fileno(), self._readable)
 
-    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
-        self._handle(data, addr)
-        for _ in range(_DRAIN_MAX):  # and what queued behind it
+    def _readable(self) -> None:
+        sock, buf, view, link = self._sock, self._buf, self._view, self._link
+        for _ in range(_DRAIN_MAX):
             try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                n, addr = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError as exc:  # as asyncio's reader would: an ICMP error, counted
-                self.error_received(exc)
+            except OSError:  # an ICMP error reported on the socket: counted
+                link._socket_errors += 1
                 return
-            self._handle(data, addr)
+            try:
+                link.receive(view[:n], addr)
+            except Exception:  # a bug must not kill the reader; it is counted and logged
+                link._internal_errors += 1
+                log.exception("link: error while handling a datagram")
 
-    def _handle(self, data: bytes, addr: tuple[str | object, ...]) -> None:
-        try:
-            self._link.receive(data, addr)
-        except Exception:  # a bug must not kill the transport; it is counted and logged
-            self._link._internal_errors += 1
-            log.exception("link: error while handling a datagram")
+    def sendto(self, data: bytes | bytearray, addr: Address) -> None:
+        if not self._closing:
+            self._sock.sendto(data, addr)  # OSError (a full buffer among them): counted
 
-    def error_received(self, exc: Exception) -> None:
-        self._link._socket_errors += 1
+    def is_closing(self) -> bool:
+        return self._closing
+
+    def close(self) -> None:
+        if self._closing:
+            return
+        self._closing = True
+        self._loop.remove_reader(self._sock.fileno())
+        self._sock.close()
+
+    def get_extra_info(self, name: str, default: object = None) -> object:
+        return self._sock.getsockname() if name == "sockname" else default
 
 
 class RobotLink:
@@ -239,8 +262,7 @@ class RobotLink:
         except OSError:
             sock.close()
             raise
-        transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self, sock), sock=sock)
-        self.attach(transport, (robot_ip, int(port)))
+        self.attach(_UdpEndpoint(self, sock, loop), (robot_ip, int(port)))
         self._hello_task = asyncio.create_task(self._hello_loop(), name="hd2ctl-link-hello")
 
     def attach(self, transport: DatagramTransport, robot: Address) -> None:
@@ -328,7 +350,7 @@ class RobotLink:
     def _now_us(self) -> int:
         return int(self._clock() * 1e6)
 
-    def receive(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+    def receive(self, data: bytes | memoryview, addr: tuple[str | object, ...]) -> None:
         """One datagram from ``addr`` (the transport's callback); never raises for bad input."""
         now_us = self._now_us()
         now = now_us * 1e-6
@@ -421,9 +443,12 @@ class RobotLink:
             self._latest_arrival = now
             self._unread = True
             self._echo = (header.seq, header.timestamp_us, now_us)
-            for flag in StatusFlags:
-                if t.status & flag:
-                    self._status_counts[flag] += 1
+            status = int(t.status)
+            if status:  # IntFlag's & is Python code: the flags' bits as ints, made once
+                counts = self._status_counts
+                for flag, bit in _STATUS_BITS:
+                    if status & bit:
+                        counts[flag] += 1
             if self._clearing and not t.status & StatusFlags.ESTOP_LATCHED:
                 self._clearing = False
 

@@ -4,14 +4,13 @@ One AF_UNIX datagram socket pair; every datagram is one message of the message s
 (hd2ctl/messages/control.py), JSON through its codec (messages/wire.py), tagged by ``type``:
 
 control -> API
-    ``frames``    every tick's frame, batched every 5 ms off the loop thread
-                  (:class:`~hd2ctl.messages.FramesBatch`, each frame encoded once)
+    ``ready``     once, when the loop runs, with the name of the telemetry ring: every
+                  tick's frame goes through that shared memory (messages/ring.py), not here
     ``snapshot``  10 Hz: status, link, loop, gains, reference and the last 100 events
     ``applied``   the answer to an applied request: the part it changed, the count of
                   applied requests, the events after the request's ``events_after``
     ``rejected``  the answer to a request not applied: ``refused`` (409), ``invalid`` (422)
                   or ``failed`` (500), with the error's text
-    ``ready``     once, when the loop runs
 API -> control
     ``request``   one request (tagged by ``kind``) with the newest event seq the API has
     ``teleop``    a driver's command for the dead-man (runtime/teleop.py), no reply
