@@ -18,7 +18,6 @@ from hd2ctl.messages import (
     ReferenceState,
     Request,
     Status,
-    encode,
 )
 from hd2ctl.robot.firmware import FirmwareConfig
 from hd2ctl.robot.impairments import ImpairmentConfig
@@ -49,7 +48,11 @@ class SimulatedService:
         uplink: ImpairmentConfig | None = None,
         downlink: ImpairmentConfig | None = None,
         seed: int = 0,
+        collect: bool = True,
     ) -> None:
+        """``collect``: keep every tick's frame in :attr:`frames` (read back from the
+        telemetry ring each tick; a benchmark of the tick turns it off, as the live service
+        reads no frame in the tick)."""
         self.config = cfg = config or ServiceConfig()
         self.clock = VirtualClock()
         self.robot = SimulatedRobot(
@@ -64,7 +67,8 @@ class SimulatedService:
         )
         self.service = ControlService(cfg, self.robot, clock=self.clock)
         self.sink = _Collect()
-        self.service.attach(self.sink)
+        if collect:
+            self.service.attach(self.sink)
         asyncio.run(self.service.open())
 
     @property
@@ -79,11 +83,12 @@ class SimulatedService:
         """Service time, s."""
         return self.service.now()
 
-    def tick(self) -> Frame:
-        """Run the robot's side to the next deadline, then one tick there."""
+    def tick(self) -> Frame | None:
+        """Run the robot's side to the next deadline, then one tick there; its frame (None
+        when not collecting)."""
         self.robot.advance_to(self.service.next_tick_at)
         self.service.tick()
-        return self.frames[-1]
+        return self.frames[-1] if self.sink.frames else None
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds / self.service.T)):
@@ -118,15 +123,14 @@ class SimulatedService:
 
 class LocalHandle:
     """The API's ControlHandle (api/app.py) on a SimulatedService in this process: what
-    api/client.py's ControlClient is for the control process. Frames reach its hub encoded,
-    as they do from the control process."""
+    api/client.py's ControlClient is for the control process. Its hub reads the service's
+    telemetry ring, as the API process's reads the control process's."""
 
     def __init__(self, sim: SimulatedService) -> None:
         self._sim = sim
         self.config = sim.config
         self.T = sim.service.T
-        self.hub = FrameHub()
-        sim.service.attach(_HubSink(self.hub))
+        self.hub = FrameHub(sim.service.frames)
 
     def submit(self, request: Request) -> Future[Outcome]:
         return self._sim.service.submit(request)
@@ -149,14 +153,3 @@ class LocalHandle:
     @property
     def events(self) -> tuple[Event, ...]:
         return self._sim.service.events
-
-
-class _HubSink:
-    def __init__(self, hub: FrameHub) -> None:
-        self._hub = hub
-
-    def tick(self, frame: Frame) -> None:
-        self._hub.publish(encode(frame))
-
-    def event(self, event: Event) -> None:
-        pass
