@@ -50,6 +50,10 @@ def _frozen_array(values: npt.ArrayLike, shape: tuple[int, ...], what: str) -> F
     return arr
 
 
+_ZERO_INPUT = np.zeros(N_INPUTS)
+_ZERO_INPUT.flags.writeable = False
+
+
 @dataclass(frozen=True, slots=True)
 class Geometry:
     """What the laptop side may know about the robot: its geometry only.
@@ -100,6 +104,20 @@ class Measurement:
     def is_finite(self) -> bool:
         return bool(np.isfinite(self.x).all() and np.isfinite(self.u_applied).all())
 
+    @classmethod
+    def of_state(cls, x: FloatArray, seq: int) -> Measurement:
+        """The engine's own measurement of the state the controller acts on, per tick:
+        ``x`` is taken as it is (a (7,) float64 array the engine owns and does not change
+        afterwards), without the constructor's checks and copies (the edges validate:
+        the codec, the API, the configuration)."""
+        m = object.__new__(cls)
+        for name, value in (
+            ("t", 0.0), ("x", x), ("u_applied", _ZERO_INPUT), ("seq", seq),
+            ("applied_command_seq", -1), ("t_local", math.nan), ("t_arrival", math.nan),
+        ):  # fmt: skip
+            object.__setattr__(m, name, value)
+        return m
+
 
 @dataclass(frozen=True, slots=True)
 class Reference:
@@ -135,6 +153,19 @@ class Command:
     @staticmethod
     def zero() -> Command:
         return Command(np.zeros(N_INPUTS))
+
+    @classmethod
+    def trusted(cls, u0: float, u1: float, saturated: bool = False) -> Command:
+        """A controller's command from two floats: checked finite (a ValueError as from the
+        constructor), without the constructor's array checks (one a tick)."""
+        if not (math.isfinite(u0) and math.isfinite(u1)):
+            raise ValueError(f"Command.u must be finite, got {[u0, u1]}")
+        u = np.array((u0, u1))
+        u.flags.writeable = False
+        c = object.__new__(cls)
+        object.__setattr__(c, "u", u)
+        object.__setattr__(c, "saturated", bool(saturated))
+        return c
 
 
 @runtime_checkable

@@ -22,15 +22,13 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from hd2ctl.control import laws
 from hd2ctl.control.gains import InverseOptimalGains, KinematicGains
 from hd2ctl.control.kinematic import KinematicTracker
 from hd2ctl.control.reference import unicycle_step
 from hd2ctl.control.registry import BuildContext, block_of
 from hd2ctl.identification.rhonn import IdentifiedModel
 from hd2ctl.types import (
-    CURRENTS,
-    N_INPUTS,
-    SPEEDS,
     Command,
     FloatArray,
     Geometry,
@@ -109,7 +107,11 @@ class InverseOptimalController:
         self.gains = gains or InverseOptimalGains()
         self.u_limit = u_limit
         self.T = T
+        self._r, self._R = geometry.r, geometry.R
         self._model = model
+        self._ref = np.zeros(5)  # the reference of now, for the kernel
+        self._kin = np.zeros(3)  # the kinematic gains, for the kernel
+        self._out = np.zeros(7)  # u, chi2_ref, i_ref, saturated
         self.chi2_ref = np.zeros(2)  # last desired sprocket speeds, rad/s
         self.chi3_ref = np.zeros(2)  # last desired currents, A
 
@@ -121,32 +123,39 @@ class InverseOptimalController:
         self.tracker.gains = block_of(gains, "kinematic", KinematicGains)
         self.gains = block_of(gains, "inverse_optimal", InverseOptimalGains)
 
-    def update(self, measurement: Measurement, reference: Reference) -> Command:
-        gains = self.gains
-        m = self._model.model()  # identified at x(k - l)
+    @property
+    def gains(self) -> InverseOptimalGains:
+        return self._gains
 
+    @gains.setter
+    def gains(self, value: InverseOptimalGains) -> None:
+        self._gains = value
+        self._weights = np.ascontiguousarray(np.stack([value.P_v, value.R_v, value.P_i, value.R_i]))
+
+    def update(self, measurement: Measurement, reference: Reference) -> Command:
+        m = self._model.model()  # identified at x(k - l)
         # One step ahead: the pose and speeds at k+1 do not depend on u(k), so the model
         # gives them (eq. 19a), and at x(k+1) it gives the velocity block that i(k+1) drives:
-        # v(k+2) = f_v(x(k+1)) + g_v i(k+1).
+        # v(k+2) = f_v(x(k+1)) + g_v i(k+1). Its target is chi2_ref(k+2): the kinematic law at
+        # the predicted pose and the reference two ticks on (eq. 19b); then eq. 19c-d, one
+        # compiled call (control/laws.py).
         ahead = self._model.model_at(m.drift)
-        # Its target is chi2_ref(k+2): the kinematic law at the predicted pose and the
-        # reference two ticks on, previewed with the reference velocities held (eq. 19b).
-        ref2 = preview(reference, 2.0 * self.T)
-        chi2_ref = self.tracker.sprocket_reference(ahead.drift, ref2)
-        f_v = ahead.f[SPEEDS] + ahead.G_x[SPEEDS, : CURRENTS.start] @ ahead.x[: CURRENTS.start]
-        g_v = ahead.G_x[SPEEDS, CURRENTS]
-        i_ref = inverse_optimal_law(f_v, g_v, chi2_ref, gains.P_v, gains.R_v)  # eq. 19c
-        i_ref = np.clip(i_ref, -gains.i_max, gains.i_max)
-
-        # Current block: i(k+1) = f_i + g_i u(k)
-        f_i = m.drift[CURRENTS]
-        g_i = m.G_u[CURRENTS, :N_INPUTS]
-        u = inverse_optimal_law(f_i, g_i, i_ref, gains.P_i, gains.R_i)  # eq. 19d
-        if not np.isfinite(u).all():
+        ref = self._ref
+        ref[0], ref[1], ref[2] = reference.x_r, reference.y_r, reference.theta_r
+        ref[3], ref[4] = reference.v_r, reference.omega_r
+        g = self.tracker.gains
+        kin = self._kin
+        kin[0], kin[1], kin[2] = g.k_x, g.k_y, g.k_theta
+        out = self._out
+        laws.inverse_optimal(
+            m.buffer, ahead.buffer, ref, self.T, self._r, self._R, kin, self._weights,
+            self._gains.i_max, self.u_limit, out,
+        )  # fmt: skip
+        if out[6] < 0.0:
             raise FloatingPointError("the inverse optimal law produced a non-finite command")
-        u, sat = saturate(u, self.u_limit)
-        self.chi2_ref, self.chi3_ref = chi2_ref, i_ref
-        return Command(u, saturated=sat)
+        self.chi2_ref = out[2:4].copy()
+        self.chi3_ref = out[4:6].copy()
+        return Command.trusted(out[0], out[1], out[6] > 0.0)
 
 
 def build(context: BuildContext) -> InverseOptimalController:

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from hd2ctl.control import laws
 from hd2ctl.control.gains import KinematicGains
 from hd2ctl.types import THETA, FloatArray, Geometry, Reference, X, Y
 
@@ -35,15 +36,19 @@ class KinematicTracker:
         self.gains = gains
 
     def velocities(self, x: FloatArray, ref: Reference) -> tuple[float, float]:
-        """(v_c, omega_c), m/s and rad/s (eq. 16)."""
+        """(v_c, omega_c), m/s and rad/s (eq. 15-16; the compiled law of control/laws.py)."""
         g = self.gains
-        e_x, e_y, e_th = pose_error(x, ref)
-        v_c = ref.v_r * math.cos(e_th) + g.k_x * e_x
-        omega_c = ref.omega_r + ref.v_r * (g.k_y * e_y + g.k_theta * math.sin(e_th))
-        return v_c, omega_c
+        return laws.velocities(
+            float(x[X]), float(x[Y]), float(x[THETA]), ref.x_r, ref.y_r, ref.theta_r,
+            ref.v_r, ref.omega_r, g.k_x, g.k_y, g.k_theta,
+        )  # fmt: skip
+
+    def sprocket_speeds(self, x: FloatArray, ref: Reference) -> tuple[float, float]:
+        """chi2_ref = ((v_c + R omega_c) / r, (v_c - R omega_c) / r)  (eq. 17), as floats."""
+        v_c, omega_c = self.velocities(x, ref)
+        r, R = self.geometry.r, self.geometry.R
+        return (v_c + R * omega_c) / r, (v_c - R * omega_c) / r
 
     def sprocket_reference(self, x: FloatArray, ref: Reference) -> FloatArray:
         """chi2_ref = [(v_c + R omega_c) / r, (v_c - R omega_c) / r]  (eq. 17)."""
-        v_c, omega_c = self.velocities(x, ref)
-        r, R = self.geometry.r, self.geometry.R
-        return np.array([(v_c + R * omega_c) / r, (v_c - R * omega_c) / r])
+        return np.array(self.sprocket_speeds(x, ref))

@@ -18,11 +18,11 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from hd2ctl.control import laws
 from hd2ctl.control.gains import KinematicGains, PiSpeedGains
-from hd2ctl.control.inverse_optimal import saturate
 from hd2ctl.control.kinematic import KinematicTracker
 from hd2ctl.control.registry import BuildContext, block_of
-from hd2ctl.types import SPEEDS, Command, FloatArray, Geometry, Measurement, Reference
+from hd2ctl.types import V1, V2, Command, FloatArray, Geometry, Measurement, Reference
 
 __all__ = ["PiSpeedController", "build"]
 
@@ -46,10 +46,11 @@ class PiSpeedController:
         self.xi = np.zeros(2)  # the integral term, V
         self.chi2_ref = np.zeros(2)
         self._switch_in: FloatArray | None = None
+        self._out = np.zeros(3)  # u, saturated
 
     def reset(self, u_last: FloatArray | None = None) -> None:
         """Clear the integral; with ``u_last`` the next command starts from it (bumpless)."""
-        self.xi = np.zeros(2)
+        self.xi[:] = 0.0
         self._switch_in = None if u_last is None else np.asarray(u_last, dtype=np.float64)
 
     def set_gains(self, gains: Mapping[str, object]) -> None:
@@ -58,19 +59,19 @@ class PiSpeedController:
         self.gains = block_of(gains, "pi_speed", PiSpeedGains)
 
     def update(self, measurement: Measurement, reference: Reference) -> Command:
+        x = measurement.x
+        c0, c1 = self.tracker.sprocket_speeds(x, reference)
+        switch_in = self._switch_in is not None
+        u_last = self._switch_in if self._switch_in is not None else self.xi
         g = self.gains
-        chi2_ref = self.tracker.sprocket_reference(measurement.x, reference)
-        e = chi2_ref - measurement.x[SPEEDS]
-        proportional = g.kp * e
-        if self._switch_in is not None:  # bumpless: the integral that gives u(k) = u_last
-            self.xi = np.clip(self._switch_in - proportional, -self.u_limit, self.u_limit)
-            self._switch_in = None
-        u_raw = proportional + self.xi  # eq. 30
-        u, sat = saturate(u_raw, self.u_limit)
-        step = self.T * (g.ki * e + g.k_aw * (u - u_raw))  # eq. 31: back-calculation
-        self.xi = np.clip(self.xi + step, -self.u_limit, self.u_limit)
-        self.chi2_ref = chi2_ref
-        return Command(u, saturated=sat)
+        out = self._out
+        laws.pi_speed(
+            float(x[V1]), float(x[V2]), c0, c1, g.kp, g.ki, g.k_aw, self.T, self.u_limit,
+            switch_in, float(u_last[0]), float(u_last[1]), self.xi, out,
+        )  # eq. 30-31, one compiled call (control/laws.py)  # fmt: skip
+        self._switch_in = None
+        self.chi2_ref = np.array((c0, c1))
+        return Command.trusted(out[0], out[1], out[2] > 0.0)
 
 
 def build(context: BuildContext) -> PiSpeedController:

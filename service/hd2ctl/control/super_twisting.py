@@ -16,11 +16,11 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from hd2ctl.control import laws
 from hd2ctl.control.gains import KinematicGains, SuperTwistingGains
-from hd2ctl.control.inverse_optimal import saturate
 from hd2ctl.control.kinematic import KinematicTracker
 from hd2ctl.control.registry import BuildContext, block_of
-from hd2ctl.types import SPEEDS, Command, FloatArray, Geometry, Measurement, Reference
+from hd2ctl.types import V1, V2, Command, FloatArray, Geometry, Measurement, Reference
 
 
 class SuperTwistingController:
@@ -42,10 +42,11 @@ class SuperTwistingController:
         self.nu = np.zeros(2)
         self.chi2_ref = np.zeros(2)
         self._switch_in: FloatArray | None = None
+        self._out = np.zeros(3)  # u, saturated
 
     def reset(self, u_last: FloatArray | None = None) -> None:
         """Clear the integrator; with ``u_last`` the next command starts from it (bumpless)."""
-        self.nu = np.zeros(2)
+        self.nu[:] = 0.0
         self._switch_in = None if u_last is None else np.asarray(u_last, dtype=np.float64)
 
     def set_gains(self, gains: Mapping[str, object]) -> None:
@@ -54,22 +55,19 @@ class SuperTwistingController:
         self.gains = block_of(gains, "super_twisting", SuperTwistingGains)
 
     def update(self, measurement: Measurement, reference: Reference) -> Command:
-        k1, k2 = self.gains.k1, self.gains.k2
-        chi2_ref = self.tracker.sprocket_reference(measurement.x, reference)
-        s = measurement.x[SPEEDS] - chi2_ref  # sliding variable
-        sgn = np.sign(s)
-        proportional = -k1 * np.sqrt(np.abs(s)) * sgn
-        if self._switch_in is not None:  # bumpless: choose nu so that u(k) = u_last
-            self.nu = np.clip(self._switch_in - proportional, -self.u_limit, self.u_limit)
-            self._switch_in = None
-        u_raw = proportional + self.nu  # eq. 20
-        u, sat = saturate(u_raw, self.u_limit)
-        step = -self.T * k2 * sgn  # eq. 21
-        # conditional integration: no integrating further into saturation
-        pushing = (u_raw > self.u_limit) & (step > 0) | (u_raw < -self.u_limit) & (step < 0)
-        self.nu = np.clip(self.nu + np.where(pushing, 0.0, step), -self.u_limit, self.u_limit)
-        self.chi2_ref = chi2_ref
-        return Command(u, saturated=sat)
+        x = measurement.x
+        c0, c1 = self.tracker.sprocket_speeds(x, reference)
+        switch_in = self._switch_in is not None
+        u_last = self._switch_in if self._switch_in is not None else self.nu
+        g = self.gains
+        out = self._out
+        laws.super_twisting(
+            float(x[V1]), float(x[V2]), c0, c1, g.k1, g.k2, self.T, self.u_limit, switch_in,
+            float(u_last[0]), float(u_last[1]), self.nu, out,
+        )  # eq. 20-21, one compiled call (control/laws.py)  # fmt: skip
+        self._switch_in = None
+        self.chi2_ref = np.array((c0, c1))
+        return Command.trusted(out[0], out[1], out[2] > 0.0)
 
 
 def build(context: BuildContext) -> SuperTwistingController:

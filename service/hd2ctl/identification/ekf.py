@@ -24,8 +24,7 @@ __all__ = ["DecoupledEkf", "EkfParams", "ekf_update"]
 BoolArray = npt.NDArray[np.bool_]
 
 
-@kernel
-def ekf_update(
+def ekf_update_py(
     W: FloatArray,
     P: FloatArray,
     H: FloatArray,
@@ -83,6 +82,34 @@ def ekf_update(
         bad[i] = not (ok and np.isfinite(dmax) and wmax <= w_max[i])
 
 
+ekf_update = kernel(ekf_update_py)  # compiled by assignment: mutmut mutates ekf_update_py
+
+
+def ekf_train_py(
+    W: FloatArray,
+    P: FloatArray,
+    H: FloatArray,
+    e: FloatArray,
+    Q: FloatArray,
+    scalars: FloatArray,
+    bounds: FloatArray,
+    bad: BoolArray,
+) -> bool:
+    """:func:`ekf_update` on the trainer's packed parameters (one compiled call a tick):
+    scalars (4, n) = (R, eta, p_max, w_max), bounds (2, n, L) = (w_lo, w_hi). Returns
+    whether any neuron must be reset."""
+    ekf_update(
+        W, P, H, e, Q, scalars[0], scalars[1], scalars[2], scalars[3], bounds[0], bounds[1], bad
+    )
+    for i in range(bad.shape[0]):  # noqa: SIM110 - numba compiles loops, not generators
+        if bad[i]:
+            return True
+    return False
+
+
+ekf_train = kernel(ekf_train_py)  # compiled by assignment: mutmut mutates ekf_train_py
+
+
 class DecoupledEkf:
     """The stateful trainer: weights, covariances, numeric guards, and their counters.
 
@@ -113,14 +140,22 @@ class DecoupledEkf:
         self._mask = mask.copy()
         self._rng = rng
         self._w_init_scale = w_init_scale
+        # packed, so that a training step is one compiled call with few arguments; the
+        # attributes below are views into these
+        self._bounds = np.empty((2, n, L))
+        self._scalars = np.empty((4, n))  # R, eta, p_max, w_max
+        self.w_lo, self.w_hi = self._bounds[0], self._bounds[1]
+        self.R, self.eta = self._scalars[0], self._scalars[1]
+        self._p_max, self._w_max = self._scalars[2], self._scalars[3]
         if bounds is None:
-            self.w_lo, self.w_hi = np.full((n, L), -np.inf), np.full((n, L), np.inf)
+            self.w_lo[:], self.w_hi[:] = -np.inf, np.inf
         else:
-            self.w_lo, self.w_hi = (np.array(b, dtype=np.float64) for b in bounds)
-            if self.w_lo.shape != (n, L) or self.w_hi.shape != (n, L):
+            lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+            if lo.shape != (n, L) or hi.shape != (n, L):
                 raise ValueError(f"bounds must have shape {(n, L)}")
-            if not (self.w_lo <= self.w_hi).all():
+            if not (lo <= hi).all():
                 raise ValueError("each lower bound must not exceed its upper bound")
+            self.w_lo[:], self.w_hi[:] = lo, hi
         self._bounded = np.isfinite(self.w_hi)
         self.set_params(per)
         self.W = np.zeros((n, L))
@@ -138,11 +173,11 @@ class DecoupledEkf:
             raise ValueError(f"need {n} EkfParams, got {len(per)}")
         self.params = tuple(per)
         self.Q = np.array([p.q for p in per])[:, None] * self._mask
-        self.R = np.array([p.r for p in per])
-        self.eta = np.array([p.eta for p in per])
+        self._scalars[0] = [p.r for p in per]  # R (in place: R, eta, ... are views)
+        self._scalars[1] = [p.eta for p in per]
+        self._scalars[2] = [p.p_max for p in per]
+        self._scalars[3] = [p.w_max for p in per]
         self._p0 = np.array([p.p0 for p in per])
-        self._p_max = np.array([p.p_max for p in per])
-        self._w_max = np.array([p.w_max for p in per])
 
     @property
     def n_neurons(self) -> int:
@@ -162,23 +197,22 @@ class DecoupledEkf:
 
     def update(self, H: FloatArray, e: FloatArray) -> BoolArray:
         """Train every neuron on regressors H (n, L) and errors e (n,); returns those reset."""
-        ekf_update(
-            self.W,
-            self.P,
-            H,
-            e,
-            self.Q,
-            self.R,
-            self.eta,
-            self._p_max,
-            self._w_max,
-            self.w_lo,
-            self.w_hi,
-            self._bad,
+        self.train(H, e)
+        return self._bad.copy()
+
+    def train(self, H: FloatArray, e: FloatArray) -> bool:
+        """:meth:`update` without the copy: whether a neuron was reset (``reset_mask``
+        says which, until the next step)."""
+        any_bad = bool(
+            ekf_train(self.W, self.P, H, e, self.Q, self._scalars, self._bounds, self._bad)
         )
-        bad = self._bad.copy()
-        if bad.any():
-            for i in np.flatnonzero(bad):
+        if any_bad:
+            for i in np.flatnonzero(self._bad):
                 self._init_neuron(int(i))
-            self.resets += bad
-        return bad
+            self.resets += self._bad
+        return any_bad
+
+    @property
+    def reset_mask(self) -> BoolArray:
+        """The neurons the last step reset."""
+        return self._bad

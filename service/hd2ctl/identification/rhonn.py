@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -55,89 +55,134 @@ def sigmoid(x: FloatArray | float, beta: float = 1.0) -> FloatArray:
     return np.asarray(0.5 * (1.0 + np.tanh(0.5 * beta * np.asarray(x))))  # overflow-free form
 
 
-@kernel
-def _evaluate(
+# The model buffer M (n, 12) of one evaluation: column 0 f = w^T z, columns 1-9 G = [G_x | G_u]
+# (eq. 8), column 10 the drift f + G_x x, column 11 the state x it was evaluated at.
+_M_F, _M_G, _M_GU, _M_DRIFT, _M_X = (
+    0,
+    1,
+    1 + N_STATES,
+    1 + N_STATES + N_INPUTS,
+    2 + N_STATES + N_INPUTS,
+)
+_M_COLS = _M_X + 1
+MODEL_COLUMNS = _M_COLS  # the model buffer's width (IdentifiedModel.over)
+
+
+def _evaluate_py(
     xd: FloatArray,
     beta: FloatArray,
-    ia: IntArray,
-    ib: IntArray,
-    ic: IntArray,
+    idx: IntArray,
     W: FloatArray,
-    G_const: FloatArray,
-    G_cos: FloatArray,
-    G_sin: FloatArray,
+    Gtab: FloatArray,
     lrn: IntArray,
     fac: FloatArray,
     Z: FloatArray,
-    f: FloatArray,
-    G: FloatArray,
-    drift: FloatArray,
+    M: FloatArray,
 ) -> None:
-    """Fill Z (n, L), f (n,), G (n, 9) and drift (n,) at the delayed state xd (eq. 4, 6-8).
+    """Fill Z (n, L) and the model buffer M (n, 12) at the delayed state xd (eq. 4, 6-8).
 
-    lrn (m, 3) lists the learned couplings (neuron i, weight column t, G column): their
-    weight W[i, t] is added to G[i, col] (eq. 8b); their Z column stays 0 here (the
-    regressor of a learned input gain is the input, filled in at predict time).
+    idx (3, n, L): the factor table's indices of each term's three factors; Gtab (3, n, 9):
+    G_const, G_cos, G_sin. lrn (m, 3) lists the learned couplings (neuron i, weight column
+    t, G column): their weight W[i, t] is added to G[i, col] (eq. 8b); their Z column stays 0
+    here (the regressor of a learned input gain is the input, filled in at predict time).
+    xd may be a column of another model buffer (it is copied first).
     """
     n_x = xd.shape[0]
     fac[_ZERO] = 0.0
     fac[_ONE] = 1.0
     for j in range(n_x):
-        fac[_SIG + j] = 0.5 * (1.0 + np.tanh(0.5 * beta[j] * xd[j]))  # eq. 6: S(x_j)
         fac[_LIN + j] = xd[j]
+    for j in range(n_x):
+        x_j = fac[_LIN + j]
+        fac[_SIG + j] = 0.5 * (1.0 + np.tanh(0.5 * beta[j] * x_j))  # eq. 6: S(x_j)
+        M[j, _M_X] = x_j
     n, L = Z.shape
     for i in range(n):
         acc = 0.0
         for t in range(L):
-            z = fac[ia[i, t]] * fac[ib[i, t]] * fac[ic[i, t]]  # eq. 7: the high-order term
+            z = fac[idx[0, i, t]] * fac[idx[1, i, t]] * fac[idx[2, i, t]]  # eq. 7: the term
             Z[i, t] = z
             acc += W[i, t] * z
-        f[i] = acc  # w_i^T z_i
-    cth, sth = np.cos(xd[THETA]), np.sin(xd[THETA])
+        M[i, _M_F] = acc  # w_i^T z_i
+    cth, sth = np.cos(fac[_LIN + THETA]), np.sin(fac[_LIN + THETA])
+    n_g = Gtab.shape[2]
     for i in range(n):  # eq. 8: the fixed couplings, G = G_const + cos(theta) G_cos + ...
-        for col in range(G.shape[1]):
-            G[i, col] = G_const[i, col] + cth * G_cos[i, col] + sth * G_sin[i, col]
+        for col in range(n_g):
+            M[i, _M_G + col] = Gtab[0, i, col] + cth * Gtab[1, i, col] + sth * Gtab[2, i, col]
     for m in range(lrn.shape[0]):  # eq. 8b: the learned couplings' weights
-        G[lrn[m, 0], lrn[m, 2]] += W[lrn[m, 0], lrn[m, 1]]
-    for i in range(n):
-        acc = f[i]
+        M[lrn[m, 0], _M_G + lrn[m, 2]] += W[lrn[m, 0], lrn[m, 1]]
+    for i in range(n):  # eq. 13: the drift f + G_x x
+        acc = M[i, _M_F]
         for col in range(n_x):
-            acc += G[i, col] * xd[col]
-        drift[i] = acc
+            acc += M[i, _M_G + col] * fac[_LIN + col]
+        M[i, _M_DRIFT] = acc
 
 
-@kernel
-def _advance(
+_evaluate = kernel(_evaluate_py)  # compiled by assignment: mutmut mutates _evaluate_py
+
+
+def _predict_py(
+    evaluate: bool,
+    xd: FloatArray,
+    beta: FloatArray,
+    idx: IntArray,
+    W: FloatArray,
+    Gtab: FloatArray,
+    lrn: IntArray,
+    fac: FloatArray,
+    Z: FloatArray,
+    M: FloatArray,
+    u0: float,
+    u1: float,
+    xhat: FloatArray,
+    H: FloatArray,
+) -> None:
+    """xhat(k+1) = drift + G_u u (eq. 4) from the model in M (evaluated at xd first when
+    ``evaluate``), and the regressor H that produced it: Z, with each learned coupling's
+    column set to its source (the state x_col or the input u, eq. 8b)."""
+    if evaluate:
+        _evaluate(xd, beta, idx, W, Gtab, lrn, fac, Z, M)
+    n, L = Z.shape
+    for i in range(n):
+        xhat[i] = M[i, _M_DRIFT] + (M[i, _M_GU] * u0 + M[i, _M_GU + 1] * u1)
+        for t in range(L):
+            H[i, t] = Z[i, t]
+    for m in range(lrn.shape[0]):
+        col = lrn[m, 2]
+        if col < N_STATES:
+            H[lrn[m, 0], lrn[m, 1]] = M[col, _M_X]
+        else:
+            H[lrn[m, 0], lrn[m, 1]] = u0 if col == N_STATES else u1
+
+
+_predict = kernel(_predict_py)  # compiled by assignment: mutmut mutates _predict_py
+
+
+def _advance_py(
     x: FloatArray,
     volts: FloatArray,
     r: float,
     R: float,
     T: float,
     beta: FloatArray,
-    ia: IntArray,
-    ib: IntArray,
-    ic: IntArray,
+    idx: IntArray,
     W: FloatArray,
-    G_const: FloatArray,
-    G_cos: FloatArray,
-    G_sin: FloatArray,
+    Gtab: FloatArray,
     lrn: IntArray,
     fac: FloatArray,
     Z: FloatArray,
-    f: FloatArray,
-    G: FloatArray,
-    drift: FloatArray,
+    M: FloatArray,
 ) -> None:
     """x (7,) advanced in place over one period per row of volts (n, 2) (eq. 25-27): the
     speeds and currents by the identified model (eq. 4 at x, the voltages as input), the
     pose by the geometry at the mean of each period's start and end sprocket speeds."""
     n_x = x.shape[0]
     for step in range(volts.shape[0]):
-        _evaluate(x, beta, ia, ib, ic, W, G_const, G_cos, G_sin, lrn, fac, Z, f, G, drift)
+        _evaluate(x, beta, idx, W, Gtab, lrn, fac, Z, M)
         u0, u1 = volts[step, 0], volts[step, 1]
         v1_old, v2_old = x[3], x[4]
         for i in range(3, n_x):  # eq. 4: drift + G_u u, speeds and currents only
-            x[i] = drift[i] + G[i, n_x] * u0 + G[i, n_x + 1] * u1
+            x[i] = M[i, _M_DRIFT] + M[i, _M_GU] * u0 + M[i, _M_GU + 1] * u1
         v1, v2 = 0.5 * (v1_old + x[3]), 0.5 * (v2_old + x[4])
         v = 0.5 * r * (v1 + v2)  # eq. 25
         w = 0.5 * r * (v1 - v2) / R
@@ -147,6 +192,9 @@ def _advance(
         x[0] += chord * np.cos(mid)
         x[1] += chord * np.sin(mid)
         x[2] += w * T
+
+
+_advance = kernel(_advance_py)  # compiled by assignment: mutmut mutates _advance_py
 
 
 @dataclass(frozen=True, slots=True)
@@ -312,29 +360,64 @@ def default_structure(
     )
 
 
-@dataclass(frozen=True, slots=True)
 class IdentifiedModel:
     """The identified one-step model at tick k, affine in the input (eq. 13):
 
         xhat(k+1) = f + G_x x + G_u u
 
     f (7,) the trained part w_i^T z_i; G_x (7, 7) and G_u (7, 2) the fixed couplings, all
-    evaluated at x = x(k - l), the (delayed) state the identifier regressed on.
+    evaluated at x = x(k - l), the (delayed) state the identifier regressed on; drift = f +
+    G_x x, the part of xhat(k+1) that does not depend on u. All are views of one buffer
+    (n, 12) that the kernels fill; a model the identifier keeps (:meth:`RhonnIdentifier.model`,
+    :meth:`RhonnIdentifier.evaluate_into`) changes when it is evaluated again.
     """
 
-    f: FloatArray
-    G_x: FloatArray
-    G_u: FloatArray
-    x: FloatArray
-    drift: FloatArray  # f + G_x x: the part of xhat(k+1) that does not depend on u, (7,)
+    __slots__ = ("buffer",)
+
+    def __init__(
+        self, f: FloatArray, G_x: FloatArray, G_u: FloatArray, x: FloatArray, drift: FloatArray
+    ) -> None:
+        buf = np.empty((N_STATES, _M_COLS))
+        buf[:, _M_F] = f
+        buf[:, _M_G:_M_GU] = G_x
+        buf[:, _M_GU:_M_DRIFT] = G_u
+        buf[:, _M_DRIFT] = drift
+        buf[:, _M_X] = x
+        self.buffer = buf
+
+    @classmethod
+    def over(cls, buffer: FloatArray) -> IdentifiedModel:
+        """A model whose arrays are views of ``buffer`` (n, 12), filled by the kernels."""
+        model = cls.__new__(cls)
+        model.buffer = buffer
+        return model
+
+    @property
+    def f(self) -> FloatArray:
+        return self.buffer[:, _M_F]
+
+    @property
+    def G_x(self) -> FloatArray:
+        return self.buffer[:, _M_G:_M_GU]
+
+    @property
+    def G_u(self) -> FloatArray:
+        return self.buffer[:, _M_GU:_M_DRIFT]
+
+    @property
+    def drift(self) -> FloatArray:
+        return self.buffer[:, _M_DRIFT]
+
+    @property
+    def x(self) -> FloatArray:
+        return self.buffer[:, _M_X]
 
     def predict(self, u: FloatArray) -> FloatArray:
         """xhat(k+1) = drift + G_u u  (eq. 4), (7,)."""
         return np.asarray(self.drift + self.G_u @ u)
 
 
-@dataclass(frozen=True, slots=True)
-class Observation:
+class Observation(NamedTuple):
     """What :meth:`RhonnIdentifier.observe` did with one sample.
 
     x_used: the state the identifier continues from (the measurement, or its own prediction
@@ -370,6 +453,10 @@ class RhonnIdentifier:
     Non-finite samples are counted and skipped (treated as missing), never trained on, and
     never propagated into the weights. Training runs only on pairs where both the regressor
     state and the target were measured.
+
+    Every array a tick works on is allocated here once (the model buffer, the regressors,
+    the prediction, the error); a tick is two compiled calls (predict: evaluate + eq. 4;
+    observe: eq. 9-12) and no numpy call.
     """
 
     def __init__(
@@ -390,6 +477,14 @@ class RhonnIdentifier:
         )
         self._delay = delay
         self.counters = IdentifierCounters()
+        n, L = self._mask.shape
+        self._Z = np.zeros((n, L))  # z(x(k - l)), eq. 7
+        self._M = np.zeros((n, _M_COLS))  # the model at x(k - l)
+        self._Z_at = np.zeros((n, L))  # scratch of evaluate_into / advance
+        self._M_at = np.zeros((n, _M_COLS))
+        self._xhat_buf = np.zeros(n)  # xhat(k+1), eq. 4
+        self._H_buf = np.zeros((n, L))  # the regressor that produced it
+        self._error = np.zeros(n)  # e(k), eq. 11
         self._clear_history()
 
     # --- structure -> index tables (done once) ---------------------------------------------
@@ -424,11 +519,11 @@ class RhonnIdentifier:
                 w_hi[nr.state, t] = c.learned[1] * c.weight
                 learned.append((nr.state, t, c.column))
                 t += 1
-        self._idx = (idx[:, :, 0], idx[:, :, 1], idx[:, :, 2])
+        self._idx = np.ascontiguousarray(np.moveaxis(idx, 2, 0))  # (3, n, L)
         self._mask = mask
         self._bounds = (w_lo, w_hi)
         self._learned = np.array(learned, dtype=np.intp).reshape(-1, 3)
-        self._G_const, self._G_cos, self._G_sin = g[""], g["cos"], g["sin"]
+        self._Gtab = np.stack([g[""], g["cos"], g["sin"]])  # (3, n, 9): eq. 8
         self._factors = np.zeros(_LIN + N_STATES)
         self._factors[_ONE] = 1.0
 
@@ -441,11 +536,10 @@ class RhonnIdentifier:
     def _clear_history(self) -> None:
         self._history: deque[FloatArray] = deque(maxlen=self._delay + 1)  # x_used(k-l..k)
         self._measured: deque[bool] = deque(maxlen=self._delay + 1)  # was it measured?
-        self._xhat: FloatArray | None = None  # xhat(k) predicted at k-1
-        self._H: FloatArray | None = None  # regressor that produced xhat(k)
+        self._have_xhat = False  # xhat(k) predicted at k-1 is in _xhat_buf, H in _H_buf
         self._regressor_measured = False
-        self._model: IdentifiedModel | None = None
-        self._Z: FloatArray | None = None
+        self._model_valid = False  # _M and _Z hold the model at x(k - l)
+        self._snapshot: IdentifiedModel | None = None  # model()'s copy of it
 
     # --- public API -------------------------------------------------------------------------
     @property
@@ -477,7 +571,7 @@ class RhonnIdentifier:
     @property
     def prediction(self) -> FloatArray | None:
         """xhat(k+1) from the last :meth:`predict`, or None before the first."""
-        return None if self._xhat is None else self._xhat.copy()
+        return self._xhat_buf.copy() if self._have_xhat else None
 
     def reset(self) -> None:
         """Forget the weights (fresh random draw) and the history; counters are kept."""
@@ -490,36 +584,40 @@ class RhonnIdentifier:
         c.steps += 1
         meas: FloatArray | None = None
         if x is not None:
-            arr = np.asarray(x, dtype=np.float64)
+            arr = (
+                x
+                if type(x) is np.ndarray and x.dtype == np.float64
+                else np.asarray(x, dtype=np.float64)
+            )
             if arr.shape != (N_STATES,):
                 raise ValueError(f"a measurement has shape ({N_STATES},), got {arr.shape}")
-            if np.isfinite(arr).all():
+            if all_finite(arr):
                 meas = arr
             else:
                 c.non_finite += 1
         else:
             c.missing += 1
 
-        error = np.full(N_STATES, np.nan)
+        error = _NAN_STATE
         trained = False
         reset: tuple[int, ...] = ()
-        if meas is not None and self._xhat is not None and self._H is not None:
-            error = meas - self._xhat  # e_i(k) = x_i(k) - xhat_i(k)
+        if meas is not None and self._have_xhat:
+            _innovation(meas, self._xhat_buf, self._error)  # e_i(k) = x_i(k) - xhat_i(k)
             if self._regressor_measured:
-                bad = self._ekf.update(self._H, error)
                 trained = True
                 c.trained += 1
-                if bad.any():
-                    reset = tuple(int(i) for i in np.flatnonzero(bad))
+                if self._ekf.train(self._H_buf, self._error):  # eq. 9-12
+                    reset = tuple(int(i) for i in np.flatnonzero(self._ekf.reset_mask))
                     for i in reset:
                         c.resets[i] += 1
             else:
                 c.untrained_after_gap += 1
+            error = self._error.copy()
 
         if meas is not None:
             x_used = meas
-        elif self._xhat is not None:
-            x_used = self._xhat
+        elif self._have_xhat:
+            x_used = self._xhat_buf.copy()
         elif self._history:
             x_used = self._history[-1]
         else:
@@ -528,49 +626,46 @@ class RhonnIdentifier:
         self._measured.append(meas is not None)
         # the regressor is x(k - l): train on its prediction only if that state was measured
         self._regressor_measured = self._measured[0] and len(self._measured) == self._delay + 1
-        self._model = None
-        self._Z = None
-        return Observation(x_used.copy(), error, trained, meas is not None, reset)
+        self._model_valid = False
+        self._snapshot = None
+        return Observation(x_used, error, trained, meas is not None, reset)
 
-    def _evaluate_at(self, xd: FloatArray) -> tuple[FloatArray, IdentifiedModel]:
-        n, L = self._mask.shape
-        Z, f, drift = np.empty((n, L)), np.empty(n), np.empty(n)
-        G = np.empty(self._G_const.shape)
-        a, b, c = self._idx
+    def evaluate_into(self, x: FloatArray, model: IdentifiedModel) -> IdentifiedModel:
+        """``model``'s buffer filled with the identified model at x (the current weights;
+        no side effects on the identifier). x may be a column of another model's buffer."""
         _evaluate(
-            xd,
-            self._beta,
-            a,
-            b,
-            c,
-            self._ekf.W,
-            self._G_const,
-            self._G_cos,
-            self._G_sin,
-            self._learned,
-            self._factors,
-            Z,
-            f,
-            G,
-            drift,
-        )
-        return Z, IdentifiedModel(f, G[:, :N_STATES], G[:, N_STATES:], xd, drift)
+            x, self._beta, self._idx, self._ekf.W, self._Gtab, self._learned, self._factors,
+            self._Z_at, model.buffer,
+        )  # fmt: skip
+        return model
 
     def model(self) -> IdentifiedModel:
-        """The identified affine model at this tick, at x(k - l) (needs :meth:`observe`)."""
-        if self._model is None:
+        """The identified affine model at this tick, at x(k - l) (needs :meth:`observe`): a
+        copy of the identifier's own, the same object until the next :meth:`observe`."""
+        if self._snapshot is None:
+            self._snapshot = IdentifiedModel.over(self._evaluated().copy())
+        return self._snapshot
+
+    def _evaluated(self) -> FloatArray:
+        """The model buffer at x(k - l), evaluated if it is not yet."""
+        if not self._model_valid:
             if not self._history:
                 raise RuntimeError("observe() must be called before model()")
-            self._Z, self._model = self._evaluate_at(self._history[0])
-        return self._model
+            _evaluate(
+                self._history[0], self._beta, self._idx, self._ekf.W, self._Gtab,
+                self._learned, self._factors, self._Z, self._M,
+            )  # fmt: skip
+            self._model_valid = True
+        return self._M
 
     def model_at(self, x: npt.ArrayLike) -> IdentifiedModel:
-        """The identified model with the current weights at any state x; no side effects.
+        """The identified model with the current weights at any state x, a model of its own;
+        no side effects.
 
         Used to roll the model forward (the controller's next-block step, the predictor).
         """
         xd = np.array(x, dtype=np.float64).reshape(N_STATES)
-        return self._evaluate_at(xd)[1]
+        return self.evaluate_into(xd, IdentifiedModel.over(np.empty((N_STATES, _M_COLS))))
 
     def advance(
         self, x: npt.ArrayLike, volts: npt.ArrayLike, geometry: Geometry, T: float
@@ -580,31 +675,58 @@ class RhonnIdentifier:
         effects (the weights and the training state are untouched)."""
         out = np.array(x, dtype=np.float64).reshape(N_STATES)
         u = np.asarray(volts, dtype=np.float64).reshape(-1, N_INPUTS)
-        n, L = self._mask.shape
-        a, b, c = self._idx
         _advance(
-            out, u, geometry.r, geometry.R, T, self._beta, a, b, c, self._ekf.W,
-            self._G_const, self._G_cos, self._G_sin, self._learned, self._factors,
-            np.empty((n, L)), np.empty(n), np.empty(self._G_const.shape), np.empty(n),
+            out, u, geometry.r, geometry.R, T, self._beta, self._idx, self._ekf.W, self._Gtab,
+            self._learned, self._factors, self._Z_at, self._M_at,
         )  # fmt: skip
         return out
 
+    def predict_into(self, u0: float, u1: float) -> FloatArray:
+        """xhat(k+1) for the input (u0, u1) being applied (eq. 4), kept for training: the
+        identifier's own buffer (it changes at the next call). One compiled call."""
+        if not (math.isfinite(u0) and math.isfinite(u1)):
+            raise ValueError(f"the input u must be finite, got {[u0, u1]}")
+        if not self._model_valid and not self._history:
+            raise RuntimeError("observe() must be called before model()")
+        _predict(
+            not self._model_valid, self._history[0], self._beta, self._idx, self._ekf.W,
+            self._Gtab, self._learned, self._factors, self._Z, self._M, u0, u1,
+            self._xhat_buf, self._H_buf,
+        )  # fmt: skip
+        self._model_valid = True
+        self._have_xhat = True
+        return self._xhat_buf
+
     def predict(self, u: npt.ArrayLike) -> FloatArray:
         """xhat(k+1) for the input u(k) that is being applied (eq. 4); kept for training."""
-        m = self.model()
         uu = np.asarray(u, dtype=np.float64).reshape(N_INPUTS)
-        if not np.isfinite(uu).all():
-            raise ValueError(f"the input u must be finite, got {uu.tolist()}")
-        self._xhat = m.predict(uu)
-        H = self._Z
-        if self._learned.shape[0] and H is not None:  # eq. 8b: a learned weight's regressor
-            H = H.copy()
-            for i, t, col in self._learned:
-                H[i, t] = m.x[col] if col < N_STATES else uu[col - N_STATES]
-        self._H = H
-        return self._xhat.copy()
+        return self.predict_into(float(uu[0]), float(uu[1])).copy()
 
     def step(self, x: npt.ArrayLike | None, u: npt.ArrayLike) -> tuple[Observation, FloatArray]:
         """observe(x) then predict(u): one tick when the input does not depend on the model."""
         obs = self.observe(x)
         return obs, self.predict(u)
+
+
+_NAN_STATE = np.full(N_STATES, np.nan)
+_NAN_STATE.flags.writeable = False
+
+
+def _all_finite_py(x: FloatArray) -> bool:
+    """Every entry finite."""
+    for j in range(x.shape[0]):  # noqa: SIM110 - numba compiles loops, not generators
+        if not np.isfinite(x[j]):
+            return False
+    return True
+
+
+all_finite = kernel(_all_finite_py)  # compiled by assignment: mutmut mutates _all_finite_py
+
+
+def _innovation_py(meas: FloatArray, xhat: FloatArray, error: FloatArray) -> None:
+    """error = meas - xhat: e_i(k) = x_i(k) - xhat_i(k), what eq. 11 trains on."""
+    for i in range(meas.shape[0]):
+        error[i] = meas[i] - xhat[i]
+
+
+_innovation = kernel(_innovation_py)  # compiled by assignment: mutmut mutates _innovation_py

@@ -201,8 +201,7 @@ def _coefficients(p: PlantParams) -> FloatArray:
     )
 
 
-@kernel
-def _rhs(
+def _rhs_py(
     s: FloatArray, u1: float, u2: float, t1: float, t2: float, c: FloatArray, out: FloatArray
 ) -> None:
     """out = d/dt of the state s = (x, y, theta, v1, v2, i1, i2)  (eq. 1-3)."""
@@ -220,8 +219,10 @@ def _rhs(
     out[6] = inv_L * (u2 - R_a * i2 - k_b * v2)  # i2'
 
 
-@kernel
-def _integrate(
+_rhs = kernel(_rhs_py)  # compiled by assignment: mutmut mutates _rhs_py
+
+
+def _integrate_py(
     s: FloatArray, t: float, n: int, h: float, u1: float, u2: float, dist: FloatArray, c: FloatArray
 ) -> float:
     """n classic RK4 steps of size h from time t, in place on s; returns the new time.
@@ -249,6 +250,9 @@ def _integrate(
             s[j] += (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         t += h
     return t
+
+
+_integrate = kernel(_integrate_py)  # compiled by assignment: mutmut mutates _integrate_py
 
 
 class TrackedRobotPlant:

@@ -10,13 +10,14 @@ flap. It sets the time-delay RHONN's l in the paper scheme, and is shown on the 
 
 from __future__ import annotations
 
+from bisect import bisect_left, insort
 from collections import deque
-from statistics import median_low
 
 
 class DelayEstimator:
     def __init__(self, *, window: int = 33, hold: int = 33, max_ticks: int = 50) -> None:
         self._samples: deque[int] = deque(maxlen=window)
+        self._sorted: list[int] = []  # the same samples, sorted: the median is an index
         self._hold = hold
         self._max = max_ticks
         self._away = 0  # consecutive updates with the median away from l
@@ -25,12 +26,20 @@ class DelayEstimator:
 
     @property
     def median(self) -> int | None:
-        return median_low(self._samples) if self._samples else None
+        return self._median_low() if self._samples else None
+
+    def _median_low(self) -> int:
+        """statistics.median_low of the window: the lower middle of the sorted samples."""
+        return self._sorted[(len(self._sorted) - 1) // 2]
 
     def update(self, in_flight: int) -> int:
         """One measurement (commands in flight when a sample arrived); returns l."""
-        self._samples.append(max(0, min(self._max, in_flight)))
-        m = median_low(self._samples)
+        if len(self._samples) == self._samples.maxlen:
+            del self._sorted[bisect_left(self._sorted, self._samples[0])]
+        value = max(0, min(self._max, in_flight))
+        self._samples.append(value)
+        insort(self._sorted, value)
+        m = self._median_low()
         if abs(m - self.l) >= 1:
             self._away += 1
             if self._away >= self._hold:

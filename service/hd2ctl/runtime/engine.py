@@ -34,12 +34,18 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from hd2ctl.identification.params import EkfParams
-from hd2ctl.identification.rhonn import IdentifiedModel, RhonnIdentifier
+from hd2ctl.identification.rhonn import (
+    MODEL_COLUMNS,
+    IdentifiedModel,
+    RhonnIdentifier,
+    all_finite,
+)
 from hd2ctl.runtime.delay import DelayEstimator
 from hd2ctl.runtime.timing import (
     ActionLag,
@@ -122,12 +128,16 @@ class PresentModel:
     """The model the controllers design on: the identifier's, at the state the tick runs on.
 
     In the paper scheme that is the identifier's own regressor state; in the aligned schemes
-    the engine sets the state the controller acts on before calling it.
+    the engine sets the state the controller acts on before calling it. The models it returns
+    are evaluated into two buffers of its own (the present one and the one of
+    :meth:`model_at`): each is valid until the next call of the same method.
     """
 
     def __init__(self, identifier: RhonnIdentifier) -> None:
         self._identifier = identifier
         self._x: FloatArray | None = None
+        self._present = IdentifiedModel.over(np.zeros((N_STATES, MODEL_COLUMNS)))
+        self._ahead = IdentifiedModel.over(np.zeros((N_STATES, MODEL_COLUMNS)))
 
     def set_state(self, x: FloatArray | None) -> None:
         self._x = x
@@ -135,13 +145,14 @@ class PresentModel:
     def model(self) -> IdentifiedModel:
         if self._x is None:
             return self._identifier.model()
-        return self._identifier.model_at(self._x)
+        return self._identifier.evaluate_into(self._x, self._present)
 
     def model_at(self, x: npt.ArrayLike) -> IdentifiedModel:
-        return self._identifier.model_at(x)
+        xd = x if type(x) is np.ndarray else np.asarray(x, dtype=np.float64)
+        return self._identifier.evaluate_into(xd, self._ahead)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class TickOutput:
     """What one tick produced (all SI units).
 
@@ -179,13 +190,19 @@ class TickOutput:
         return self.sample is not None
 
 
+_ZERO_COMMAND = Command.zero()  # immutable: one for every tick that sends zero volts
+
+
+def _by_seq(m: Measurement) -> int:
+    return m.seq
+
+
 _NAN = np.full(N_STATES, np.nan)
 _RESTART_GAP = 1000  # a sample this far behind the newest one means the robot restarted
 _NAN.flags.writeable = False
 
 
-@dataclass(frozen=True, slots=True)
-class _Taken:
+class _Taken(NamedTuple):
     """The newest sample taken in: state, its prediction, the error, counts."""
 
     x_used: FloatArray
@@ -272,6 +289,7 @@ class ControlEngine:
         self._seq = -1  # sequence number of the last command sent
         self._ticks = 0
         self._sent = SentCommands(max_horizon + 1)
+        self._volts = np.zeros((max_horizon + 1, 2))  # the action-time schedule, eq. 27
         self._refs = ReferenceHistory(4 * (max_horizon + 1))
         self._last_sample = -1  # sequence number of the newest sample taken in
         self._last_applied = -1  # the command the robot applied up to that sample
@@ -290,7 +308,7 @@ class ControlEngine:
 
     @property
     def u_last(self) -> FloatArray:
-        return self._u_last.copy()
+        return np.array(self._u_last)
 
     def select(self, name: str) -> None:
         """Switch controller at the next tick; the new one starts from the last command."""
@@ -330,15 +348,15 @@ class ControlEngine:
             None if newest is None else newest.x,
         )
 
-    def _command_after(self, seq: int) -> tuple[int, FloatArray]:
+    def _command_after(self, seq: int) -> tuple[int, FloatArray | tuple[float, float]]:
         """The command after ``seq`` (our best guess of what the robot applied next)."""
         after = self._sent.first_after(seq)
-        return (seq, self._u_last) if after is None else (after[0], np.array(after[1]))
+        return (seq, self._u_last) if after is None else after
 
     def _take_aligned(self, samples: Sequence[Measurement]) -> _Taken | None:
         taken: _Taken | None = None
         T = self.T
-        for s in sorted(samples, key=lambda m: m.seq):
+        for s in samples if len(samples) < 2 else sorted(samples, key=_by_seq):
             if s.seq + _RESTART_GAP < self._last_sample:
                 self._last_sample = -1  # the robot restarted: its sample counter began anew
                 self.action_lag.reset()
@@ -346,10 +364,11 @@ class ControlEngine:
                 continue  # a duplicate or a sample older than one already used: never paired
             xhat = _NAN
             missing = 0
-            x_j, u_j = s.x, s.u_applied
-            if not s.is_finite:  # a corrupt sample: counted as non-finite, never trained on
-                x_j = _NAN
-                if not np.isfinite(u_j).all():
+            x_j = s.x
+            u_j: FloatArray | tuple[float, float] = s.u_applied
+            if not (all_finite(x_j) and all_finite(s.u_applied)):  # a corrupt sample: counted
+                x_j = _NAN  # as non-finite, never trained on
+                if not all_finite(s.u_applied):
                     u_j = self._command_after(self._last_applied)[1]
             if self._last_sample >= 0:
                 guess = self._last_applied
@@ -358,15 +377,18 @@ class ControlEngine:
                     # voltages (the commands in order), and do not train on it (nor on the
                     # pair that follows)
                     guess, u_guess = self._command_after(guess)
-                    self.identifier.predict(u_guess)
+                    g0, g1 = float(u_guess[0]), float(u_guess[1])
+                    self.identifier.predict_into(g0, g1)
                     self.identifier.observe(None)
                     if self.predictor is not None:
-                        self.predictor.predict(u_guess)
+                        self.predictor.predict_into(g0, g1)
                         self.predictor.observe(None)
                     missing += 1
-                xhat = self.identifier.predict(u_j)  # eq. 22: (x(j-1), u(j-1 -> j))
+                u0, u1 = float(u_j[0]), float(u_j[1])
+                # eq. 22: (x(j-1), u(j-1 -> j))
+                xhat = self.identifier.predict_into(u0, u1).copy()
                 if self.predictor is not None:
-                    self.predictor.predict(u_j)
+                    self.predictor.predict_into(u0, u1)
             obs = self.identifier.observe(x_j)
             if self.predictor is not None:
                 self.predictor.observe(x_j)
@@ -418,10 +440,9 @@ class ControlEngine:
         if n == 0:
             return x, 0, t_j, self._refs.at(t_j)
         if scheme is Scheme.ACTION_TIME:
-            volts = self._sent.schedule(self._last_applied, t_j, n, self.T, lag or 0.0)
-            x_adv = advance_state(
-                self.predictor or self.identifier, self.geometry, x, volts, self.T
-            )
+            volts = self._volts
+            self._sent.schedule_into(self._last_applied, t_j, n, self.T, lag or 0.0, volts)
+            x_adv = (self.predictor or self.identifier).advance(x, volts[:n], self.geometry, self.T)
         else:  # ACTION_TIME_POSE: only the pose, at the sampled speeds
             x_adv = advance_state(None, self.geometry, x, [(0.0, 0.0)] * n, self.T)
         return x_adv, n, t_used, self._refs.at(t_used)
@@ -473,33 +494,33 @@ class ControlEngine:
         t_identified = time.perf_counter()
 
         fault: str | None = None
-        command = Command.zero()
+        command = _ZERO_COMMAND
         if armed:
-            used = Measurement(t=0.0, x=x_used, seq=self._last_sample)
+            used = Measurement.of_state(x_used, self._last_sample)
             try:
                 command = self.controllers[self._active].update(used, ref_used)
             except (FloatingPointError, ValueError, np.linalg.LinAlgError) as exc:
-                fault, command = f"controller: {exc}", Command.zero()
+                fault, command = f"controller: {exc}", _ZERO_COMMAND
             command = self.start.limit(command, self._armed_for)
             self._armed_for += self.T if self.T is not None else 1.0
         else:
             self._armed_for = 0.0
         if not self.aligned:
             self._xhat_next = self.identifier.predict(command.u)
-            if not np.isfinite(self._xhat_next).all():
+            if not all_finite(self._xhat_next):
                 fault = fault or "identifier: non-finite prediction"
-                command = Command.zero()
+                command = _ZERO_COMMAND
                 self.reset_identifier()
-        elif not np.isfinite(x_used).all():
+        elif not all_finite(x_used):
             fault = fault or "identifier: non-finite prediction"
-            command = Command.zero()
+            command = _ZERO_COMMAND
             self.reset_identifier()
         t_done = time.perf_counter()
         self.timing = (t_identified - t_start, t_done - t_identified)
         self._seq = self._seq + 1 if command_seq is None else command_seq
         u = command.u
         self._sent.append(self._seq, now, (float(u[0]), float(u[1])))
-        self._u_last = np.array(u)
+        self._u_last = u  # read-only (a Command's)
         newest = None if taken is None else taken.sample
         return TickOutput(
             x_used=np.array(x_used),

@@ -17,12 +17,13 @@ Pure and clock-free: the engine passes the instants in.
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right, insort
 from collections import deque
-from statistics import median_low
+
+import numpy as np
 
 from hd2ctl.control.reference import unicycle_step
-from hd2ctl.types import Geometry, Reference
+from hd2ctl.types import FloatArray, Geometry, Reference
 
 
 def advance_pose(
@@ -119,16 +120,20 @@ class ActionLag:
 
     def __init__(self, window: int = 33) -> None:
         self._lags: deque[float] = deque(maxlen=window)
+        self._sorted: list[float] = []  # the same lags, sorted: the median is an index
         self._newest_seq = -1
+        self._value: float | None = None  # the median, updated when a lag comes in
 
     def reset(self) -> None:
         self._lags.clear()
+        self._sorted.clear()
         self._newest_seq = -1
+        self._value = None
 
     @property
     def value(self) -> float | None:
         """The median lag, s (None before the first report)."""
-        return median_low(self._lags) if self._lags else None
+        return self._value
 
     def observe(self, applied_seq: int, interval_start: float, t_sent: float | None) -> None:
         """A sample reports ``applied_seq`` as the command that drove the interval starting at
@@ -142,40 +147,77 @@ class ActionLag:
             return
         lag = interval_start - t_sent
         if lag >= 0.0:
+            if len(self._lags) == self._lags.maxlen:
+                del self._sorted[bisect_left(self._sorted, self._lags[0])]
             self._lags.append(lag)
+            insort(self._sorted, lag)
+            self._value = self._sorted[(len(self._sorted) - 1) // 2]  # statistics.median_low
 
 
 class SentCommands:
-    """The commands sent lately: their seq, the instant they were sent, and the voltages."""
+    """The commands sent lately: their seq, the instant they were sent, and the voltages.
+
+    The engine numbers its commands consecutively (or the link does) at instants that never
+    run back, so the kept seqs are normally s0, s0 + 1, ...: then every lookup is an index
+    (``_breaks`` counts the kept neighbours that are not consecutive or run back in time;
+    any makes the lookups scan)."""
 
     def __init__(self, maxlen: int) -> None:
         self._seq: deque[int] = deque(maxlen=maxlen)
         self._t: deque[float] = deque(maxlen=maxlen)
         self._u: deque[tuple[float, float]] = deque(maxlen=maxlen)
+        self._breaks = 0
 
     def clear(self) -> None:
         self._seq.clear()
         self._t.clear()
         self._u.clear()
+        self._breaks = 0
 
     def append(self, seq: int, t: float, u: tuple[float, float]) -> None:
-        self._seq.append(seq)
+        seqs, times = self._seq, self._t
+        if seqs:
+            if (
+                len(seqs) == seqs.maxlen
+                and len(seqs) > 1
+                and (seqs[1] != seqs[0] + 1 or times[1] < times[0])
+            ):
+                self._breaks -= 1  # the oldest pair leaves the window
+            if seq != seqs[-1] + 1 or t < times[-1]:
+                self._breaks += 1
+        seqs.append(seq)
         self._t.append(t)
         self._u.append(u)
 
+    def _first_index_after(self, seq: int) -> int:
+        """The index of the oldest kept command sent after ``seq`` (len: none)."""
+        seqs = self._seq
+        m = len(seqs)
+        if not self._breaks:
+            return 0 if not m else min(m, max(0, seq - seqs[0] + 1))
+        for j, s in enumerate(seqs):
+            if s > seq:
+                return j
+        return m
+
     def after(self, seq: int) -> list[tuple[int, tuple[float, float]]]:
         """The commands sent after ``seq`` (seq and voltages), oldest first."""
-        return [(s, u) for s, u in zip(self._seq, self._u, strict=True) if s > seq]
+        if self._breaks:
+            return [(s, u) for s, u in zip(self._seq, self._u, strict=True) if s > seq]
+        j = self._first_index_after(seq)
+        return [(self._seq[k], self._u[k]) for k in range(j, len(self._seq))]
 
     def first_after(self, seq: int) -> tuple[int, tuple[float, float]] | None:
         """The oldest command sent after ``seq``, or None."""
-        for s, u in zip(self._seq, self._u, strict=True):
-            if s > seq:
-                return s, u
+        j = self._first_index_after(seq)
+        if j < len(self._seq) and self._seq[j] > seq:
+            return self._seq[j], self._u[j]
         return None
 
     def count_after(self, seq: int) -> int:
-        return sum(1 for s in self._seq if s > seq)
+        if self._breaks:
+            return sum(1 for s in self._seq if s > seq)
+        return len(self._seq) - self._first_index_after(seq)
 
     def sent_at(self, seq: int) -> float | None:
         """When command ``seq`` was sent (None when it is not among the kept ones)."""
@@ -196,13 +238,26 @@ class SentCommands:
         t_from, t_from + T, ...: at each boundary b the robot applies the newest command that
         has reached it (sent by b - lag), never one older than ``last_applied``; before any
         has, the last applied one holds."""
-        out: list[tuple[float, float]] = []
+        out = np.empty((n, 2))
+        self.schedule_into(last_applied, t_from, n, T, lag, out)
+        return [(float(a), float(b)) for a, b in out]
+
+    def schedule_into(
+        self, last_applied: int, t_from: float, n: int, T: float, lag: float, out: FloatArray
+    ) -> None:
+        """:meth:`schedule` into the first n rows of ``out`` (m >= n, 2)."""
         if not self._seq:
-            return [(0.0, 0.0)] * n
+            out[:n] = 0.0
+            return
         seqs, times, us = self._seq, self._t, self._u
         # the command the robot was known to hold at the sample
-        held = next((u for s, u in zip(seqs, us, strict=True) if s == last_applied), us[0])
         j = 0
+        if not self._breaks and seqs[0] <= last_applied <= seqs[-1]:
+            held = us[last_applied - seqs[0]]
+            # the ones up to it were sent earlier and are never applied again: start after it
+            j = last_applied - seqs[0] + 1
+        else:
+            held = next((u for s, u in zip(seqs, us, strict=True) if s == last_applied), us[0])
         m = len(seqs)
         for step in range(n):
             b = t_from + step * T + 1e-9
@@ -210,5 +265,4 @@ class SentCommands:
                 if seqs[j] > last_applied:
                     held = us[j]
                 j += 1
-            out.append(held)
-        return out
+            out[step, 0], out[step, 1] = held
