@@ -3,20 +3,38 @@
 The kernels are plain loops over small arrays; numba compiles them once (cached on disk next
 to the source, in __pycache__) and a step then costs microseconds instead of the tens of
 microseconds that small-array numpy calls cost (docs/benchmarks.md). ``NUMBA_DISABLE_JIT=1``
-runs the very same code as plain Python, for debugging.
+runs the very same code as plain Python (for debugging, and for the mutation campaign,
+tests/mutation/run.py), with numpy's floating-point warnings off as they are in the compiled
+code (a kernel's guards handle the non-finite values itself).
+
+Each kernel is written as a plain, undecorated function ``name_py`` and compiled by
+assignment, ``name = kernel(name_py)``: mutmut cannot mutate a decorated function, and this
+way it mutates ``name_py`` (the compiled object is built from whatever ``name_py`` is at
+import).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numba
+import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def kernel(fn: F) -> F:
-    """Compile ``fn`` in nopython mode, cached, releasing the GIL."""
+    """Compile ``fn`` in nopython mode, cached, releasing the GIL (with ``NUMBA_DISABLE_JIT``:
+    ``fn`` itself, run without numpy's floating-point warnings)."""
+    if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]
+
+        @functools.wraps(fn)
+        def plain(*args: Any) -> Any:
+            with np.errstate(all="ignore"):
+                return fn(*args)
+
+        return plain  # type: ignore[return-value]
     compiled: F = numba.njit(cache=True, nogil=True)(fn)  # type: ignore[assignment]
     return compiled

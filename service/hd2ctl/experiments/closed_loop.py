@@ -167,6 +167,9 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
         "horizon": np.zeros(n),
         "chi2_ref": np.zeros((n, 2)),
     }
+    tr_x, tr_x_meas, tr_xhat, tr_ident_error = tr["x"], tr["x_meas"], tr["xhat"], tr["ident_error"]
+    tr_x_used, tr_ref, tr_u, tr_lost = tr["x_used"], tr["ref"], tr["u"], tr["lost"]
+    tr_horizon, tr_chi2_ref = tr["horizon"], tr["chi2_ref"]
     downlink: deque[tuple[int, Measurement]] = deque()  # telemetry in flight
     uplink: deque[tuple[int, int, FloatArray]] = deque()  # commands in flight
     probes: list[Probe] = []
@@ -182,10 +185,10 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
             tr["u_applied"][k - 1] = sample.u_applied
         if not (down_rng.random() < sc.loss_down):
             applied = sample.applied_command_seq
-            meas = Measurement(
+            meas = Measurement(  # the edge: the constructor checks and copies
                 t=k * sc.T,
-                x=np.array(sample.state),
-                u_applied=np.array(sample.u_applied),
+                x=np.asarray(sample.state),
+                u_applied=np.asarray(sample.u_applied),
                 seq=k,
                 applied_command_seq=-1 if applied == NO_SEQ else applied,
                 t_local=k * sc.T,  # one clock for both sides here
@@ -198,11 +201,11 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
             samples.append(downlink.popleft()[1])
         for m in samples:
             if newest is None or m.seq > newest[0]:
-                newest = (m.seq, np.array(m.x))
+                newest = (m.seq, m.x)  # read-only
         reference = refgen.next()
         out = engine.tick(samples, reference, now=k * sc.T)
         if not (up_rng.random() < sc.loss_up):
-            uplink.append((k + sc.delay_up, out.seq, np.array(out.command.u)))
+            uplink.append((k + sc.delay_up, out.seq, out.command.u))  # read-only
         # robot: take in the commands that arrived, then choose the voltages of [k, k+1]
         while uplink and uplink[0][0] <= k:
             _, seq, u = uplink.popleft()
@@ -212,23 +215,26 @@ def simulate(sc: Scenario, progress: Callable[[int], None] | None = None) -> Tra
             robot.receive_packet(command, now_us)
         robot.begin_interval(now_us)
 
-        tr["x"][k] = x_true
+        tr_x[k] = x_true
         if out.sample is not None:
-            tr["x_meas"][k] = out.sample
-        tr["xhat"][k] = out.xhat_sample
-        tr["ident_error"][k] = out.ident_error
-        tr["x_used"][k] = out.x_used
-        tr["ref"][k] = (
+            tr_x_meas[k] = out.sample
+        tr_xhat[k] = out.xhat_sample
+        tr_ident_error[k] = out.ident_error
+        tr_x_used[k] = out.x_used
+        tr_ref[k] = (
             reference.x_r,
             reference.y_r,
             reference.theta_r,
             reference.v_r,
             reference.omega_r,
         )
-        tr["u"][k] = out.command.u
-        tr["lost"][k] = 0.0 if out.measured else 1.0
-        tr["horizon"][k] = out.horizon
-        tr["chi2_ref"][k] = getattr(engine.controllers[engine.active], "chi2_ref", np.zeros(2))
+        tr_u[k] = out.command.u
+        if not out.measured:
+            tr_lost[k] = 1.0
+        tr_horizon[k] = out.horizon
+        chi2_ref = getattr(engine.controllers[engine.active], "chi2_ref", None)
+        if chi2_ref is not None:
+            tr_chi2_ref[k] = chi2_ref
         if sc.probe_every and k % sc.probe_every == 0 and newest is not None:
             pred = engine.predictor
             probes.append(

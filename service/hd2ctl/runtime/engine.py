@@ -270,6 +270,7 @@ class ControlEngine:
         if active not in controllers:
             raise ValueError(f"unknown controller {active!r}")
         self.scheme = Scheme(scheme)
+        self._aligned, self._timed = self.scheme.aligned, self.scheme.timed  # read per tick
         if self.scheme.timed and (geometry is None or T is None):
             raise ValueError(f"scheme {self.scheme.value!r} needs the geometry and T")
         self.identifier = identifier
@@ -300,7 +301,7 @@ class ControlEngine:
 
     @property
     def aligned(self) -> bool:
-        return self.scheme.aligned
+        return self._aligned
 
     @property
     def active(self) -> str:
@@ -425,7 +426,7 @@ class ControlEngine:
         if scheme is Scheme.PREDICTED:
             in_flight = self._in_flight()
             return roll_forward(self.identifier, x, in_flight), len(in_flight), math.nan, reference
-        if not scheme.timed or not math.isfinite(self._t_newest):
+        if not self._timed or not math.isfinite(self._t_newest):
             return x, 0, math.nan, reference
         assert self.T is not None and self.geometry is not None
         t_j = self._t_newest
@@ -477,7 +478,8 @@ class ControlEngine:
         horizon = 0
         t_used = math.nan
         ref_used = reference
-        if self.scheme.aligned:
+        aligned = self._aligned
+        if aligned:
             taken = self._take_aligned(samples)
             if taken is not None:
                 self._x_newest = taken.x_used
@@ -488,9 +490,9 @@ class ControlEngine:
         if samples and self._last_applied >= 0:  # eq. 24: the loop delay l, in ticks
             in_flight = self._sent.count_after(self._last_applied)
             l_est = self.delay.update(in_flight)
-            if self.auto_delay and not self.aligned and l_est != self.identifier.delay:
+            if self.auto_delay and not aligned and l_est != self.identifier.delay:
                 self.identifier.delay = l_est  # the time-delay RHONN of the paper scheme
-        self.model.set_state(x_used if self.aligned else None)
+        self.model.set_state(x_used if aligned else None)
         t_identified = time.perf_counter()
 
         fault: str | None = None
@@ -505,7 +507,7 @@ class ControlEngine:
             self._armed_for += self.T if self.T is not None else 1.0
         else:
             self._armed_for = 0.0
-        if not self.aligned:
+        if not aligned:
             self._xhat_next = self.identifier.predict(command.u)
             if not all_finite(self._xhat_next):
                 fault = fault or "identifier: non-finite prediction"
