@@ -29,7 +29,7 @@ SKIP = {
 def leaves(node: Any, path: str = "") -> Iterator[tuple[str, float]]:
     if isinstance(node, dict):
         for key, value in node.items():
-            if key in SKIP:
+            if key in SKIP or key.endswith("wall_time_s"):
                 continue
             yield from leaves(value, f"{path}.{key}" if path else str(key))
     elif isinstance(node, list):
