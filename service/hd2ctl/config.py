@@ -57,6 +57,24 @@ class ServiceSection(_Section):
     period: float = Field(0.003, ge=0.0005, le=0.1, description="control period T, s")
     record_dir: str = "recordings"
     record: bool = True
+    record_max_file_mb: float = Field(
+        0.0, ge=0, description="close a run's file at this size and go on in a new one, MB; 0 = off"
+    )
+    record_max_file_s: float = Field(
+        0.0, ge=0, description="close a run's file at this age and go on in a new one, s; 0 = off"
+    )
+    record_max_total_mb: float = Field(
+        0.0, ge=0, description="delete the oldest recordings beyond this total, MB; 0 = off"
+    )
+    record_min_free_mb: float = Field(
+        100.0, ge=0, description="do not record with less free space than this, MB; 0 = off"
+    )
+    foxglove_port: int = Field(
+        0, ge=0, le=65535, description="live Foxglove WebSocket bridge, bound to host; 0 = off"
+    )
+    foxglove_rate_hz: float = Field(
+        30.0, gt=0, le=200, description="messages per second per channel on the bridge"
+    )
     viewer_port: int = Field(8080, ge=0, le=65535, description="viser 3D viewer; 0 = off")
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     token: str = Field(

@@ -17,6 +17,7 @@ from prometheus_client.core import (
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from prometheus_client.registry import Collector
 
+from hd2ctl.messages.state import RecordingHealth
 from hd2ctl.messages.teleop import TRIP_REASONS, TeleopFigures
 
 if TYPE_CHECKING:
@@ -98,6 +99,8 @@ class _ServiceCollector(Collector):
         ):
             yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(value))
         yield from _teleop(st.teleop)
+        if st.recording is not None:
+            yield from _recording(st.recording)
         if link is None:
             return
 
@@ -134,6 +137,37 @@ class _ServiceCollector(Collector):
         for reason, n in link.drops.items():
             drops.add_metric([reason], float(n))
         yield drops
+
+
+_RECORDING_STATES = ("recording", "idle", "failed")
+
+
+def _recording(rec: RecordingHealth) -> Iterator[Metric]:
+    """The recorder's health (docs/recordings.md, "When recording fails")."""
+    state = GaugeMetricFamily(
+        "hd2ctl_recording_state",
+        "1 for the recorder's state (failed: the last run's writer failed or it was refused)",
+        labels=["state"],
+    )
+    for s in _RECORDING_STATES:
+        state.add_metric([s], 1.0 if rec.state == s else 0.0)
+    yield state
+    for key, help_, value in (
+        ("recording_failures", "recording writer failures", rec.failures),
+        ("recording_refused_runs", "runs not recorded: too little free space", rec.refused),
+        ("recording_messages_written", "messages written to recordings", rec.written),
+        ("recording_messages_dropped", "messages not recorded", rec.dropped),
+        ("recording_splits", "recording files closed at a size or age limit", rec.splits),
+        ("recording_files_removed", "recordings deleted by the retention limit", rec.removed),
+    ):
+        yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(value))
+    yield GaugeMetricFamily(
+        "hd2ctl_recording_file_bytes", "size of the recording being (or last) written", rec.bytes
+    )
+    if rec.free_bytes is not None:
+        yield GaugeMetricFamily(
+            "hd2ctl_recording_free_bytes", "free space where recordings go", rec.free_bytes
+        )
 
 
 def _teleop(teleop: TeleopFigures) -> Iterator[Metric]:

@@ -11,6 +11,7 @@ from hd2ctl.messages.control import (
     Estop,
     FromControl,
     Ready,
+    RecordingNote,
     Rejected,
     RejectionKind,
     Request,
@@ -28,7 +29,14 @@ from hd2ctl.messages.control import (
     Teleop,
     ToControl,
 )
-from hd2ctl.messages.events import Event, EventKind, StateChange, event_record
+from hd2ctl.messages.events import (
+    Event,
+    EventKind,
+    RecordingAction,
+    RecordingNotice,
+    StateChange,
+    event_record,
+)
 from hd2ctl.messages.frames import (
     Frame,
     FrameLink,
@@ -49,6 +57,7 @@ from hd2ctl.messages.state import (
     PathProgress,
     PathSetting,
     RecordingEntry,
+    RecordingHealth,
     ReferenceLimits,
     ReferenceState,
     StageFigures,
@@ -77,7 +86,11 @@ __all__ = [
     "PathProgress",
     "PathSetting",
     "Ready",
+    "RecordingAction",
     "RecordingEntry",
+    "RecordingHealth",
+    "RecordingNote",
+    "RecordingNotice",
     "ReferenceLimits",
     "ReferenceState",
     "Rejected",

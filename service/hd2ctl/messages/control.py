@@ -19,7 +19,7 @@ from typing import ClassVar, Literal
 from msgspec import Struct
 
 from hd2ctl.bounds import GainBlock
-from hd2ctl.messages.events import Event
+from hd2ctl.messages.events import Event, RecordingNotice
 from hd2ctl.messages.gains import GainsState
 from hd2ctl.messages.state import LinkStats, LoopFigures, PathSetting, ReferenceState, Status
 from hd2ctl.messages.teleop import TeleopCommand
@@ -29,6 +29,7 @@ __all__ = [
     "Estop",
     "FromControl",
     "Ready",
+    "RecordingNote",
     "Rejected",
     "RejectionKind",
     "Request",
@@ -86,7 +87,14 @@ class Reset(_Request, frozen=True, tag="reset"):
     """Leave STOPPED_BY_ESTOP or FAULT for IDLE."""
 
 
-Request = SetReference | SetGains | RunAction | Estop | Reset
+class RecordingNote(_Request, frozen=True, tag="recording"):
+    """control process -> its own loop: the recorder's news, published as a ``recording``
+    event (runtime/recording.py; never sent by the API process)."""
+
+    notice: RecordingNotice
+
+
+Request = SetReference | SetGains | RunAction | Estop | Reset | RecordingNote
 
 RejectionKind = Literal["refused", "invalid", "failed"]
 

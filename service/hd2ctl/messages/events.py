@@ -15,9 +15,23 @@ from hd2ctl.messages.gains import GainsState
 from hd2ctl.messages.state import ReferenceState
 from hd2ctl.messages.teleop import TeleopEvent
 
-__all__ = ["Event", "EventKind", "StateChange", "event_record", "event_record_schema"]
+__all__ = [
+    "Event",
+    "EventKind",
+    "RecordingAction",
+    "RecordingNotice",
+    "StateChange",
+    "event_record",
+    "event_record_schema",
+]
 
-EventKind = Literal["state", "reference", "gains", "identifier_reset", "teleop"]
+EventKind = Literal["state", "reference", "gains", "identifier_reset", "teleop", "recording"]
+
+#: What happened to the recording (docs/recordings.md, "When recording fails"): a file
+#: opened (``started``, or ``split`` from the file before it), closed (``stopped``), the
+#: writer failed (``failed``: a full disk, an I/O error), a run not recorded (``refused``:
+#: too little free space), an old file deleted by the retention limit (``removed``).
+RecordingAction = Literal["started", "split", "stopped", "failed", "refused", "removed"]
 
 
 class StateChange(Struct, frozen=True, forbid_unknown_fields=True):
@@ -25,6 +39,15 @@ class StateChange(Struct, frozen=True, forbid_unknown_fields=True):
 
     from_: str = msgspec.field(name="from")
     to: str = ""
+    reason: str = ""
+
+
+class RecordingNotice(Struct, frozen=True, forbid_unknown_fields=True):
+    """The recorder's news: ``action`` on the recording ``id`` (empty when none was
+    opened), ``reason`` in words (the error, the free space, the limit)."""
+
+    action: RecordingAction
+    id: str = ""
     reason: str = ""
 
 
@@ -38,6 +61,7 @@ class Event(Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknow
     reference: ReferenceState | None = None
     gains: GainsState | None = None
     teleop: TeleopEvent | None = None
+    recording: RecordingNotice | None = None
 
     @property
     def detail(self) -> dict[str, Any]:
@@ -47,6 +71,7 @@ class Event(Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknow
             "reference": self.reference,
             "gains": self.gains,
             "teleop": self.teleop,
+            "recording": self.recording,
         }.get(self.kind)
         if part is None:
             return {}
@@ -93,5 +118,6 @@ def event_record_schema() -> dict[str, Any]:
             flat("gains", GainsState),
             flat("identifier_reset", None),
             flat("teleop", TeleopEvent),
+            flat("recording", RecordingNotice),
         ],
     }

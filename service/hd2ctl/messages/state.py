@@ -4,7 +4,7 @@ times a second (messages/control.py, :class:`~hd2ctl.messages.control.Snapshot`)
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from msgspec import Meta, Struct
 
@@ -46,6 +46,25 @@ class Geometry(_Message, frozen=True):
     R: float
 
 
+class RecordingHealth(_Message, frozen=True, kw_only=True):
+    """How the recorder is doing (docs/recordings.md, "When recording fails")."""
+
+    state: Annotated[
+        Literal["recording", "idle", "failed"],
+        Meta(description="failed: the last run's writer failed or the run was refused"),
+    ]
+    id: Annotated[str | None, Meta(description="the file being written")]
+    error: Annotated[str | None, Meta(description="the last failure or refusal, in words")]
+    written: Annotated[int, Meta(description="messages written, all runs")]
+    dropped: Annotated[int, Meta(description="messages not recorded, all runs")]
+    bytes: Annotated[int, Meta(description="size of the file being (or last) written")]
+    failures: Annotated[int, Meta(description="writer failures")]
+    splits: Annotated[int, Meta(description="files closed at a size or age limit")]
+    removed: Annotated[int, Meta(description="files deleted by the retention limit")]
+    refused: Annotated[int, Meta(description="runs not recorded: too little free space")]
+    free_bytes: Annotated[int | None, Meta(description="free space where recordings go")]
+
+
 class Status(_Message, frozen=True, kw_only=True):
     """GET /api/status: the state machine, addresses, counters (docs/api.md)."""
 
@@ -74,6 +93,7 @@ class Status(_Message, frozen=True, kw_only=True):
     path: PathProgress
     # stamped by the control process (runtime/worker.py) and the API process (api/app.py)
     recording_id: str | None = None
+    recording: RecordingHealth | None = None
     ipc_dropped: int = 0
     control_pid: int | None = None
     viewer_url: str | None = None

@@ -28,16 +28,22 @@ __all__ = ["describe", "list_recordings", "open_recording"]
 
 
 def list_recordings(directory: str | os.PathLike[str]) -> list[RecordingInfo]:
-    """The recordings in ``directory``, oldest first (files named ``<id>.mcap`` only)."""
+    """The recordings in ``directory``, oldest first (files named ``<id>.mcap`` only): by the
+    start time in the id, then by the time the file was last written."""
     root = Path(directory)
     if not root.is_dir():
         return []
-    found = [
-        describe(p)
-        for p in root.iterdir()
-        if p.suffix == SUFFIX and RECORDING_ID_PATTERN.fullmatch(p.stem) and p.is_file()
-    ]
-    return sorted(found, key=lambda info: info.id)
+    found = []
+    for p in root.iterdir():
+        if p.suffix != SUFFIX or not RECORDING_ID_PATTERN.fullmatch(p.stem) or not p.is_file():
+            continue
+        try:
+            found.append((p.stem[:16], p.stat().st_mtime_ns, describe(p)))
+        except FileNotFoundError:  # deleted meanwhile (the retention limit)
+            continue
+    # ids are to the second: files of one second (a run split by size) in the order they
+    # were last written, which is the order they were made in
+    return [info for _, _, info in sorted(found, key=lambda f: (f[0], f[1]))]
 
 
 def open_recording(directory: str | os.PathLike[str], recording_id: str) -> RecordingInfo:

@@ -13,15 +13,31 @@ disk but the file's creation (closing is left to the writer: ``stop_run(wait=Fal
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from hd2ctl.messages import Event, Frame, event_record, json_schema
+from hd2ctl.config import ServiceConfig
+from hd2ctl.messages import (
+    Event,
+    Frame,
+    RecordingHealth,
+    RecordingNotice,
+    event_record,
+    json_schema,
+)
 from hd2ctl.messages.events import event_record_schema
-from hd2ctl.recordings.writer import Recorder, config_message_schema
+from hd2ctl.recordings import foxglove
+from hd2ctl.recordings.writer import (
+    ChannelSpec,
+    Limits,
+    Recorder,
+    RecorderError,
+    config_message_schema,
+    free_bytes,
+)
 
-__all__ = ["TAIL_S", "RecordingSwitch"]
+__all__ = ["TAIL_S", "RecordingSwitch", "recording_limits"]
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +45,25 @@ TAIL_S = 1.0  # recorded after leaving RUNNING
 _RUNNING = "RUNNING"
 
 
+def recording_limits(config: ServiceConfig) -> Limits:
+    """The recorder's limits from ``[service] record_*`` (MB as 10**6 bytes)."""
+    s = config.service
+    return Limits(
+        max_file_bytes=round(s.record_max_file_mb * 1e6),
+        max_file_s=s.record_max_file_s,
+        max_total_bytes=round(s.record_max_total_mb * 1e6),
+        min_free_bytes=round(s.record_min_free_mb * 1e6),
+    )
+
+
 class RecordingSwitch:
     """``t0_unix_ns``: the Unix time, ns, of service time 0 (``ControlService.t0_unix_ns``):
     a frame or event at service time ``t`` is logged at ``t0_unix_ns + t * 1e9``, so tools
-    show the run's real date and time. Called from one thread only (the frame sink's)."""
+    show the run's real date and time. ``limits``: file split, retention and free space
+    (recordings/writer.py, Limits). ``notify``: called (from the frame sink's or the
+    recorder's writer thread; it must only queue) with each of the recorder's notices: the
+    control process makes each a ``recording`` event. Called from one thread only (the
+    frame sink's), except :meth:`health` (any thread)."""
 
     def __init__(
         self,
@@ -41,17 +72,26 @@ class RecordingSwitch:
         *,
         t0_unix_ns: int,
         config_schema: Mapping[str, Any] | None = None,
+        limits: Limits | None = None,
+        notify: Callable[[RecordingNotice], None] | None = None,
     ) -> None:
         self.directory = directory
         self._t0_ns = t0_unix_ns
         self._config = dict(config)
+        # Foxglove's well-known messages beside the project's channels (docs/foxglove.md)
+        self._foxglove = foxglove.FoxgloveFeed(float(self._config.get("robot", {}).get("R", 0.25)))
         # every channel's schema generated from the message set (the configuration's from
         # its own model): Foxglove, and any reader, sees every field's name
         self.recorder = Recorder(
             directory,
+            channels=[
+                ChannelSpec(topic, name, foxglove.schema(name)) for topic, name in foxglove.CHANNELS
+            ],
             tick_schema=json_schema(Frame, title="hd2ctl tick"),
             event_schema=event_record_schema(),
             config_schema=None if config_schema is None else config_message_schema(config_schema),
+            limits=limits,
+            on_notice=notify,
         )
         self._recording = False
         self._left_running_at: float | None = None  # service time of the exit from RUNNING
@@ -62,15 +102,22 @@ class RecordingSwitch:
         try:
             change = event.state
             if change is not None and change.to == _RUNNING and not self._recording:
-                info = self.recorder.start_run(self._config, t_ns=self._t_ns(event.t))
+                try:
+                    info = self.recorder.start_run(self._config, t_ns=self._t_ns(event.t))
+                except RecorderError:  # refused (free space) or no file: said and notified
+                    return
                 self._recording, self._left_running_at = True, None
+                self._foxglove.reset()
                 log.info("recording %s", info.path)
             elif change is not None and change.to == _RUNNING:
                 self._left_running_at = None  # back in RUNNING within the tail: one file
             elif change is not None and change.from_ == _RUNNING:
                 self._left_running_at = event.t
             if self._recording:
-                self.recorder.write_event(self._t_ns(event.t), event_record(event))
+                t_ns, record = self._t_ns(event.t), event_record(event)
+                self.recorder.write_event(t_ns, record)
+                topic, log_record = foxglove.log_message(record, t_ns)
+                self.recorder.write_message(topic, t_ns, log_record)
         except Exception:  # a recording failure must never stop the service
             log.exception("recording failed")
 
@@ -80,7 +127,10 @@ class RecordingSwitch:
         if not self._recording:
             return
         try:
-            self.recorder.write_tick(self._t_ns(frame.t), encoded)
+            t_ns = self._t_ns(frame.t)
+            self.recorder.write_tick(t_ns, encoded)
+            for topic, message in self._foxglove.frame(frame, t_ns):
+                self.recorder.write_message(topic, t_ns, message)
             left = self._left_running_at
             if left is not None and frame.t - left > TAIL_S:
                 self.recorder.stop_run(wait=False)  # the writer finishes the file
@@ -95,6 +145,34 @@ class RecordingSwitch:
     def current_id(self) -> str | None:
         cur = self.recorder.current
         return None if cur is None else cur.id
+
+    def health(self, *, free: bool = True) -> RecordingHealth:
+        """The recorder's state and counters for the status (any thread): ``failed`` while
+        the run being recorded has lost its writer, and after a run that failed or was
+        refused until the next one starts; ``free``: also read the free space (a statvfs)."""
+        rec = self.recorder
+        stats = rec.stats()
+        cur = rec.current
+        state: Literal["recording", "idle", "failed"]
+        if cur is not None:
+            state = "recording"
+        elif rec.failed or rec.last_error is not None:
+            state = "failed"
+        else:
+            state = "idle"
+        return RecordingHealth(
+            state=state,
+            id=None if cur is None else cur.id,
+            error=rec.last_error,
+            written=stats.written,
+            dropped=stats.dropped,
+            bytes=stats.bytes,
+            failures=stats.failures,
+            splits=stats.splits,
+            removed=stats.removed,
+            refused=stats.refused,
+            free_bytes=free_bytes(self.directory) if free else None,
+        )
 
     def close(self) -> None:
         """Finish the current run (summary and footer) and wait for every file to be done."""

@@ -24,6 +24,7 @@ from hd2ctl.messages import (
     Event,
     GainsState,
     PathSetting,
+    RecordingNote,
     ReferenceLimits,
     ReferenceState,
     Request,
@@ -137,6 +138,9 @@ class RequestHandler:
             return self._set_reference(request, t)
         if isinstance(request, SetGains):
             return self._set_gains(request, t)
+        if isinstance(request, RecordingNote):  # the recorder's news, as an event
+            self._emit(Event(t=t, kind="recording", recording=request.notice))
+            return self._status()
         raise ValueError(f"unknown request {request!r}")
 
     # --- each request -------------------------------------------------------------------------

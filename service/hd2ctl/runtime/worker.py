@@ -36,6 +36,7 @@ from hd2ctl.messages import (
     Frame,
     GainsState,
     Ready,
+    RecordingNote,
     ReferenceState,
     Rejected,
     RequestError,
@@ -51,7 +52,7 @@ from hd2ctl.messages.wire import DecodeError, union_decoder
 from hd2ctl.runtime.factory import build_link
 from hd2ctl.runtime.ipc import MAX_DATAGRAM, DatagramSender
 from hd2ctl.runtime.queues import drain
-from hd2ctl.runtime.recording import RecordingSwitch
+from hd2ctl.runtime.recording import RecordingSwitch, recording_limits
 from hd2ctl.runtime.service import ControlService, Outcome
 
 log = logging.getLogger("hd2ctl.worker")
@@ -134,12 +135,16 @@ class _FrameSink:
             self.dropped += len(batch)
 
 
-def _stamped(status: Status, frames: _FrameSink, feed: RecordingSwitch | None) -> Status:
-    """The status with what only the control process knows: the recording in progress,
-    the frames the API process had no room for, this process's pid."""
+def _stamped(
+    status: Status, frames: _FrameSink, feed: RecordingSwitch | None, *, free: bool = False
+) -> Status:
+    """The status with what only the control process knows: the recording in progress and
+    the recorder's health (``free``: with the free space, a statvfs: not in the loop
+    thread), the frames the API process had no room for, this process's pid."""
     return msgspec.structs.replace(
         status,
         recording_id=None if feed is None else feed.current_id,
+        recording=None if feed is None else feed.health(free=free),
         ipc_dropped=frames.dropped,
         control_pid=os.getpid(),
     )
@@ -190,7 +195,7 @@ def _snapshots(
         sender.send(
             Snapshot(
                 applied=applied,
-                status=_stamped(service.status(), frames, feed),
+                status=_stamped(service.status(), frames, feed, free=True),
                 link=service.link_stats(),
                 loop=service.loop_stats().message(),
                 gains=service.gains(),
@@ -198,6 +203,10 @@ def _snapshots(
                 events=events,
             )
         )
+
+
+def _ignore(fut: Future[Outcome]) -> None:
+    """A request nobody waits for (its failure is logged by the loop)."""
 
 
 def _realtime_below(prio: int) -> None:
@@ -229,6 +238,9 @@ def run_worker(
             config.public(),
             t0_unix_ns=service.t0_unix_ns,
             config_schema=config_json_schema(),
+            limits=recording_limits(config),
+            # the recorder's news becomes an event, published by the loop like any other
+            notify=lambda notice: _ignore(service.submit(RecordingNote(notice=notice))),
         )
     frames = _FrameSink(sender, feed)  # the one sink: it feeds the recording too
     service.attach(frames)
