@@ -170,6 +170,7 @@ async function pollStatus() {
       deadMan = s.teleop || null;
       showDrive();
     }
+    followRecorder(s.recording, s.recording_id);
     const v = $("#viewer-link");
     if (s.viewer_url) {
       const port = new URL(s.viewer_url).port;
@@ -499,11 +500,16 @@ function showRecording() {
   const parts = [];
   if (rec.started_at) parts.push(`started ${rec.started_at}`);
   if (rec.size_bytes != null) parts.push(`${(rec.size_bytes / 1e6).toFixed(2)} MB`);
-  if (rec.complete === false) parts.push("in progress");
+  if (rec.tick_count != null) parts.push(`${rec.tick_count} ticks`);
+  if (rec.recording) parts.push("recording now");
+  else if (rec.complete === false) parts.push("cut short (readable up to where it stopped)");
   $("#recording-info").textContent = parts.join(", ");
 }
 
+let recordingPicked = ""; // a recording the user chose: kept while it is listed
+let recordingOff = false; // GET /api/status's recording is null: recording is off
 async function loadRecordings() {
+  lastListed = Date.now();
   try {
     recordings = await get("/api/recordings");
   } catch (err) {
@@ -515,18 +521,46 @@ async function loadRecordings() {
     recordings = [];
     sel.replaceChildren(new Option("no recordings yet", ""));
     sel.disabled = true;
-    $("#recording-info").textContent = "Nothing recorded yet (recording off, or no run).";
+    $("#recording-info").textContent = recordingOff
+      ? "Recording is off (service.record = false)."
+      : "Nothing recorded yet: a run is recorded from its start.";
     showRecording();
     return;
   }
-  const sorted = [...recordings].sort((a, b) => String(a.id).localeCompare(String(b.id)));
-  sel.replaceChildren(...sorted.reverse().map((r, i) => new Option(i === 0 ? `${r.id} (latest)` : r.id, r.id)));
+  // the API lists the newest first
+  sel.replaceChildren(...recordings.map((r, i) => new Option(i === 0 ? `${r.id} (latest)` : r.id, r.id)));
   sel.disabled = false;
-  sel.value = sorted[0].id; // the newest
+  const kept = recordings.some((r) => r.id === recordingPicked);
+  sel.value = kept ? recordingPicked : recordings[0].id;
   showRecording();
 }
-$("#recording-select").addEventListener("change", showRecording);
+$("#recording-select").addEventListener("change", () => {
+  const sel = $("#recording-select");
+  recordingPicked = sel.selectedIndex > 0 ? sel.value : ""; // the latest: follow the runs
+  showRecording();
+});
 $("#btn-recordings").addEventListener("click", loadRecordings);
+
+// The card follows the runs by itself: the list is read again when the status names another
+// recording (a run starts, is split, stops, fails), every 2 s while one is being written (its
+// size), and for 5 s after a change (the file gets its footer just after the run leaves it).
+let recorderSeen = null;
+let recorderChanged = 0;
+let lastListed = 0;
+function followRecorder(health, recordingId) {
+  recordingOff = health == null;
+  const w = $("#recording-warning");
+  const failed = health != null && health.state === "failed";
+  w.hidden = !failed;
+  if (failed) w.textContent = `Recording failed: ${health.error || "see the service log"}`;
+  const key = health == null ? "off" : `${recordingId}|${health.state}|${health.splits}|${health.removed}`;
+  const now = Date.now();
+  if (recorderSeen !== null && key !== recorderSeen) recorderChanged = now;
+  const changed = key !== recorderSeen;
+  recorderSeen = key;
+  const growing = recordingId != null || now - recorderChanged < 5000;
+  if (changed || (growing && now - lastListed >= 2000)) loadRecordings();
+}
 
 // --- drive (teleop) --------------------------------------------------------------------------
 let referenceMode = "";
