@@ -23,7 +23,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -48,6 +48,9 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--record-dir", metavar="DIR", help="where recordings go")
     p.add_argument("--no-record", action="store_true", help="do not record runs")
     p.add_argument("--viewer-port", type=int, help="3D viewer port (0 = off)")
+    p.add_argument(
+        "--foxglove-port", type=int, help="live Foxglove WebSocket bridge port (0 = off)"
+    )
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
     p.add_argument(
         "--print-config",
@@ -68,6 +71,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
             "record_dir": args.record_dir,
             "record": False if args.no_record else None,
             "viewer_port": args.viewer_port,
+            "foxglove_port": args.foxglove_port,
             "log_level": args.log_level,
         },
         "robot": {"address": args.robot},
@@ -268,6 +272,20 @@ def _announce_ready(server: Any, service: ControlClient, t0: float, done: thread
             warned = True
 
 
+def _unix_origin(service: ControlClient) -> Callable[[], int]:
+    """The Unix time, ns, of the control process's service time 0 (read once, from its
+    monotonic clock origin: the same machine's clock), as the recordings stamp messages."""
+    cached: list[int] = []
+
+    def origin() -> int:
+        if not cached:
+            lag = time.monotonic() - service.status().clock_origin_s
+            cached.append(time.time_ns() - round(lag * 1e9))
+        return cached[0]
+
+    return origin
+
+
 def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: float) -> int:
     import uvicorn
 
@@ -289,10 +307,27 @@ def _serve(config: ServiceConfig, robot: tuple[str, int], stack: ExitStack, t0: 
         viewer = start_viewer(service.hub, config.service.viewer_port, host=config.service.host)
         stack.callback(viewer.stop)
         viewer_url = viewer.url(config.service.host)
+    bridge = None
+    if config.service.foxglove_port:
+        from hd2ctl.api.foxglove_bridge import start_bridge
+
+        bridge = start_bridge(
+            service.hub,
+            lambda: service.events,
+            host=config.service.host,
+            port=config.service.foxglove_port,
+            rate_hz=config.service.foxglove_rate_hz,
+            half_track=config.robot.R,
+            t0_unix_ns=_unix_origin(service),
+        )
+        stack.callback(bridge.stop)
     host, port = config.service.host, config.service.port
     config = _with_network_token(config)
-    app = create_app(service, recordings=recordings, viewer_url=viewer_url, config=config)
+    app = create_app(
+        service, recordings=recordings, viewer_url=viewer_url, foxglove=bridge, config=config
+    )
     shared = "HTTP" + (" and the 3D viewer" if viewer_url else "")
+    shared += " and the Foxglove bridge" if bridge is not None else ""
     if is_loopback(host):
         log.info("%s bound to %s (this machine only; set service.host to share)", shared, host)
     else:

@@ -43,6 +43,7 @@ from hd2ctl.api.bodies import (
     read_json,
 )
 from hd2ctl.api.client import ControlProcessError, Outcome
+from hd2ctl.api.foxglove_bridge import FoxgloveBridge, bridge_metrics
 from hd2ctl.api.hub import FrameHub
 from hd2ctl.api.metrics import render_metrics
 from hd2ctl.api.responses import MessageResponse as _Message
@@ -194,6 +195,7 @@ def create_app(
     *,
     recordings: Recordings | None = None,
     viewer_url: str | None = None,
+    foxglove: FoxgloveBridge | None = None,
     web_dir: Path = WEB_DIR,
     config: ServiceConfig | None = None,
 ) -> FastAPI:
@@ -318,7 +320,12 @@ def create_app(
 
     # --- state -------------------------------------------------------------------------------
     def status() -> _Message:
-        st = msgspec.structs.replace(service.status(), viewer_url=viewer_url, version=__version__)
+        st = msgspec.structs.replace(
+            service.status(),
+            viewer_url=viewer_url,
+            foxglove_url=None if foxglove is None else foxglove.url(),
+            version=__version__,
+        )
         return _Message(st)
 
     @app.get(
@@ -469,7 +476,9 @@ def create_app(
     )
     async def metrics() -> Response:
         """Prometheus text exposition format."""
-        body, content_type = render_metrics(service)
+        body, content_type = render_metrics(
+            service, None if foxglove is None else lambda: bridge_metrics(foxglove.stats())
+        )
         return Response(body, media_type=content_type)
 
     # --- recordings ----------------------------------------------------------------------------

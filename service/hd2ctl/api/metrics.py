@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, generate_latest
@@ -195,7 +195,20 @@ def _teleop(teleop: TeleopFigures) -> Iterator[Metric]:
     )
 
 
-def render_metrics(service: ControlHandle) -> tuple[bytes, str]:
+class _Extra(Collector):
+    def __init__(self, collect: Callable[[], Iterable[Metric]]) -> None:
+        self._collect = collect
+
+    def collect(self) -> Iterator[Metric]:
+        yield from self._collect()
+
+
+def render_metrics(
+    service: ControlHandle, extra: Callable[[], Iterable[Metric]] | None = None
+) -> tuple[bytes, str]:
+    """The service's figures, and ``extra``'s (the Foxglove bridge's), as Prometheus text."""
     registry = CollectorRegistry(auto_describe=False)
     registry.register(_ServiceCollector(service))
+    if extra is not None:
+        registry.register(_Extra(extra))
     return generate_latest(registry), CONTENT_TYPE_LATEST

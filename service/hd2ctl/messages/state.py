@@ -97,6 +97,7 @@ class Status(_Message, frozen=True, kw_only=True):
     ipc_dropped: int = 0
     control_pid: int | None = None
     viewer_url: str | None = None
+    foxglove_url: str | None = None
     version: str | None = None
 
 
