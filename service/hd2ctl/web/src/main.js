@@ -171,6 +171,7 @@ async function pollStatus() {
       showDrive();
     }
     followRecorder(s.recording, s.recording_id);
+    showFoxgloveLive(s.foxglove_url);
     const v = $("#viewer-link");
     if (s.viewer_url) {
       const port = new URL(s.viewer_url).port;
@@ -540,6 +541,19 @@ $("#recording-select").addEventListener("change", () => {
   showRecording();
 });
 $("#btn-recordings").addEventListener("click", loadRecordings);
+
+let foxgloveShown;
+function showFoxgloveLive(url) {
+  if (url === foxgloveShown) return;
+  foxgloveShown = url;
+  const li = $("#foxglove-live");
+  if (!url) {
+    li.textContent = "Live: set service.foxglove_port, then Open connection, Foxglove WebSocket, ws://this-host:port.";
+    return;
+  }
+  const port = new URL(url).port;
+  li.textContent = `Live: Open connection, Foxglove WebSocket, ws://${location.hostname}:${port}`;
+}
 
 // The card follows the runs by itself: the list is read again when the status names another
 // recording (a run starts, is split, stops, fails), every 2 s while one is being written (its
