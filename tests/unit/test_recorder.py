@@ -335,7 +335,8 @@ def test_list_recordings_and_open_recording(tmp_path: Path) -> None:
     crashed.write_bytes(first.path.read_bytes()[:-50])
 
     listed = list_recordings(tmp_path)
-    assert [r.id for r in listed] == sorted([first.id, second.id, crashed.stem])
+    # oldest first: by the time in the id, then (one second) by the time last written
+    assert [r.id for r in listed] == [crashed.stem, first.id, second.id]
     by_id = {r.id: r for r in listed}
     assert by_id[first.id].tick_count == 20 and by_id[second.id].tick_count == 30
     assert by_id[first.id].complete and not by_id[crashed.stem].complete
