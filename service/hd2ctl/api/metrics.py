@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, generate_latest
@@ -17,6 +17,7 @@ from prometheus_client.core import (
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from prometheus_client.registry import Collector
 
+from hd2ctl.messages.state import RecordingHealth
 from hd2ctl.messages.teleop import TRIP_REASONS, TeleopFigures
 
 if TYPE_CHECKING:
@@ -98,6 +99,8 @@ class _ServiceCollector(Collector):
         ):
             yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(value))
         yield from _teleop(st.teleop)
+        if st.recording is not None:
+            yield from _recording(st.recording)
         if link is None:
             return
 
@@ -136,6 +139,37 @@ class _ServiceCollector(Collector):
         yield drops
 
 
+_RECORDING_STATES = ("recording", "idle", "failed")
+
+
+def _recording(rec: RecordingHealth) -> Iterator[Metric]:
+    """The recorder's health (docs/recordings.md, "When recording fails")."""
+    state = GaugeMetricFamily(
+        "hd2ctl_recording_state",
+        "1 for the recorder's state (failed: the last run's writer failed or it was refused)",
+        labels=["state"],
+    )
+    for s in _RECORDING_STATES:
+        state.add_metric([s], 1.0 if rec.state == s else 0.0)
+    yield state
+    for key, help_, value in (
+        ("recording_failures", "recording writer failures", rec.failures),
+        ("recording_refused_runs", "runs not recorded: too little free space", rec.refused),
+        ("recording_messages_written", "messages written to recordings", rec.written),
+        ("recording_messages_dropped", "messages not recorded", rec.dropped),
+        ("recording_splits", "recording files closed at a size or age limit", rec.splits),
+        ("recording_files_removed", "recordings deleted by the retention limit", rec.removed),
+    ):
+        yield CounterMetricFamily(f"hd2ctl_{key}", help_, value=float(value))
+    yield GaugeMetricFamily(
+        "hd2ctl_recording_file_bytes", "size of the recording being (or last) written", rec.bytes
+    )
+    if rec.free_bytes is not None:
+        yield GaugeMetricFamily(
+            "hd2ctl_recording_free_bytes", "free space where recordings go", rec.free_bytes
+        )
+
+
 def _teleop(teleop: TeleopFigures) -> Iterator[Metric]:
     """The dead-man of teleoperation (runtime/teleop.py): its timeout and its trips."""
     yield GaugeMetricFamily(
@@ -161,7 +195,20 @@ def _teleop(teleop: TeleopFigures) -> Iterator[Metric]:
     )
 
 
-def render_metrics(service: ControlHandle) -> tuple[bytes, str]:
+class _Extra(Collector):
+    def __init__(self, collect: Callable[[], Iterable[Metric]]) -> None:
+        self._collect = collect
+
+    def collect(self) -> Iterator[Metric]:
+        yield from self._collect()
+
+
+def render_metrics(
+    service: ControlHandle, extra: Callable[[], Iterable[Metric]] | None = None
+) -> tuple[bytes, str]:
+    """The service's figures, and ``extra``'s (the Foxglove bridge's), as Prometheus text."""
     registry = CollectorRegistry(auto_describe=False)
     registry.register(_ServiceCollector(service))
+    if extra is not None:
+        registry.register(_Extra(extra))
     return generate_latest(registry), CONTENT_TYPE_LATEST

@@ -11,6 +11,7 @@ from hd2ctl.messages.control import (
     Estop,
     FromControl,
     Ready,
+    RecordingNote,
     Rejected,
     RejectionKind,
     Request,
@@ -28,7 +29,14 @@ from hd2ctl.messages.control import (
     Teleop,
     ToControl,
 )
-from hd2ctl.messages.events import Event, EventKind, StateChange, event_record
+from hd2ctl.messages.events import (
+    Event,
+    EventKind,
+    RecordingAction,
+    RecordingNotice,
+    StateChange,
+    event_record,
+)
 from hd2ctl.messages.frames import (
     Frame,
     FrameLink,
@@ -50,6 +58,7 @@ from hd2ctl.messages.state import (
     PathSetting,
     RecentFigures,
     RecordingEntry,
+    RecordingHealth,
     ReferenceLimits,
     ReferenceState,
     StageFigures,
@@ -79,7 +88,11 @@ __all__ = [
     "PathSetting",
     "Ready",
     "RecentFigures",
+    "RecordingAction",
     "RecordingEntry",
+    "RecordingHealth",
+    "RecordingNote",
+    "RecordingNotice",
     "ReferenceLimits",
     "ReferenceState",
     "Rejected",
