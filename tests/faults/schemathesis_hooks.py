@@ -11,9 +11,9 @@ rules before it is sent, and touches nothing else (negative cases are sent as ge
    the diagonal matrix of its diagonal's magnitudes (each in [1e-6, 1e9]);
 3. the EKF block, merged onto the gains in force: p0 <= p_max -> a block that gives p0 or p_max
    gives both, p_max at least p0 (the in-force value of the other one is not known here);
-4. a path's points at least 0.01 m apart (the last and the first too in a loop), a loop of two
-   points or more -> the points put 5 cm apart on the x axis, their number and headings kept,
-   a second point added to a loop of one.
+4. a path's points at least 0.01 m apart (the last and the first too in a loop) -> the points
+   put 5 cm apart on the x axis, their number and headings kept (that a loop has two points
+   or more the schema states itself, with if/then).
 """
 
 from __future__ import annotations
@@ -58,8 +58,6 @@ def _spaced_path(body: dict[str, Any]) -> dict[str, Any]:
     spaced = [
         [0.05 * i, 0.0, *(p[2:3] if isinstance(p, list) else [])] for i, p in enumerate(points)
     ]
-    if body.get("loop") is True and len(spaced) == 1:
-        spaced.append([0.05, 0.0])
     return {**body, "points": spaced}
 
 

@@ -145,6 +145,15 @@ PathPoint = Annotated[list[float], WithJsonSchema(_POINT_SCHEMA)]
 class PathReference(_Model):
     """Waypoints followed by pure pursuit at ``speed`` (docs/api.md, "Paths")."""
 
+    # the path rule JSON Schema can state, stated in the OpenAPI document (if/then): a loop
+    # has at least 2 points (a client generated from the schema knows it; schemathesis too)
+    model_config = ConfigDict(
+        json_schema_extra={
+            "if": {"properties": {"loop": {"const": True}}, "required": ["loop"]},
+            "then": {"properties": {"points": {"minItems": 2}}},
+        }
+    )
+
     mode: Literal["path"]
     points: list[PathPoint] = Field(min_length=1, max_length=_path.MAX_POINTS)
     speed: float = Field(gt=0.0, le=3.0, description="m/s, within reference.v_max")
