@@ -125,7 +125,8 @@ def _scratch_copy(dest: Path, campaign: Campaign) -> None:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, target)
     (dest / "service").rename(dest / "src")
-    lines = ["[mutmut]", "source_paths=src", "only_mutate="]
+    # mutmut copies src/ and tests/ into mutants/; docs/ too: tests compare with docs/method.md
+    lines = ["[mutmut]", "source_paths=src", "also_copy=", "    docs", "only_mutate="]
     lines += [f"    {m}" for m in campaign.files]
     lines += ["pytest_add_cli_args_test_selection="]
     lines += [f"    {t}" for t in campaign.tests]

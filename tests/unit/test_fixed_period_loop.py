@@ -372,3 +372,43 @@ def test_from_dict_reads_every_key_of_as_dict_and_defaults_each_missing_one() ->
         got = LoopStats.from_dict({**d, "lateness_s": lat}, 1.0)
         assert getattr(got, attr) == 0.0, key
         assert got.lateness_max == (0.0 if key == "max" else 3e-5)
+
+
+def test_a_tick_late_by_exactly_one_period_has_missed_it() -> None:
+    clock = _Clock(1.0)  # binary-exact times: deadline 1.25, the tick at 1.5
+    loop = FixedPeriodLoop(0.25, clock=clock, late_threshold=0.125)
+    loop.start()
+    clock.t = 1.5
+    assert loop.advance() == 0.25
+    assert (loop.last_skipped, loop.missed) == (1, 1)
+
+
+def test_a_tick_late_by_exactly_the_threshold_is_not_late() -> None:
+    clock = _Clock(1.0)
+    loop = FixedPeriodLoop(0.25, clock=clock, late_threshold=0.125)
+    loop.start()
+    clock.t = 1.375
+    assert loop.advance() == 0.125 and loop.late_ticks == 0
+
+
+def test_skipped_periods_are_the_whole_periods_in_the_lateness() -> None:
+    # 0.1 s in binary is a little more than 0.1: a lateness of exactly 1.0 s holds 9 whole
+    # periods of it (the floor), though 1.0 / 0.1 rounds to 10.0
+    clock = _Clock(1.0)
+    loop = FixedPeriodLoop(0.1, clock=clock)
+    loop.start()
+    clock.t = 2.1
+    assert loop.advance() == 1.0
+    assert loop.last_skipped == 9 and 1.0 // 0.1 == 9.0 and 1.0 / 0.1 == 10.0
+
+
+def test_loop_stats_as_a_message_carry_the_same_figures() -> None:
+    clock = _Clock(1.0)
+    loop = FixedPeriodLoop(0.25, clock=clock)
+    loop.start()
+    clock.t = 1.5
+    loop.advance()
+    s = loop.stats()
+    m = s.message()
+    assert type(m).__name__ == "LoopFigures"
+    assert (m.ticks, m.missed_deadlines) == (1, 1)
