@@ -444,3 +444,22 @@ def test_each_guard_gives_its_reason_when_it_trips_and_none_when_quiet() -> None
     assert miss_storm(ctl.storm_misses, ctl) == (
         f"deadline-miss storm: {ctl.storm_misses} missed in {ctl.storm_window:g} s"
     )
+
+
+def test_fresh_telemetry_of_a_tripped_robot_watchdog_faults_a_running_robot() -> None:
+    svc = _running()
+    _link_ok(svc)  # the link itself is OK: only the telemetry's flag can fault it
+
+    def check(status: StatusFlags | None, fresh: bool) -> str | None:
+        fault = svc.supervisor.check(
+            101.3, machine=svc.machine, monitor=svc.link.monitor, status=status,
+            fresh=fresh, identifier_resets=0, loop=svc.loop,
+        )  # fmt: skip
+        return None if fault is None else fault.reason
+
+    tripped = StatusFlags.WATCHDOG_TRIPPED
+    assert check(tripped, False) is None and check(StatusFlags.MOTORS_ENABLED, True) is None
+    assert check(None, True) is None
+    assert (
+        check(tripped, True) == "robot watchdog tripped: no command reached the robot (uplink lost)"
+    )
