@@ -71,7 +71,7 @@ CAMPAIGNS = {
     "identification": Campaign(
         ("src/hd2ctl/identification/*",),
         ("hd2ctl.identification.*",),
-        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py",
+        ("tests/unit/test_ekf.py", "tests/unit/test_rhonn.py", "tests/unit/test_rhonn_advance.py",
          "tests/unit/test_learned_input_gains.py", "tests/unit/test_delay.py",
          "tests/unit/test_engine.py", "-k", _NOT_CLOSED_LOOP_RUNS),
     ),
