@@ -11,7 +11,8 @@ window (GET /api/loop ``recent_ns``, perf_counter_ns per tick; a service without
 the log-bucket figures since the start, marked "bucketed"). Each case ends with the issue's
 targets (docs/benchmarks.md) beside its figures. With --profile, py-spy records the control
 process of every case for --profile-seconds after the measurement (never during it: its
-sampling stops the process) into DIR/flame-T<ms>-c<clients>.svg.
+sampling stops the process) into DIR/flame-T<ms>-c<clients>.svg (py-spy is not a dependency:
+pip install py-spy).
 
 Each case starts `hd2ctl serve` (embedded emulator, recording on) afresh, starts a run on the
 figure-eight profile, waits 2 s, then measures for --seconds: the loop figures are the
@@ -130,6 +131,8 @@ def profile(pid: int, seconds: float, out: Path) -> str:
     import subprocess
 
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not Path(spy).exists():
+        return "py-spy is not installed (pip install py-spy): no profile"
     res = subprocess.run(
         [spy, "record", "--native", "--pid", str(pid), "--duration", str(round(seconds)),
          "--rate", "250", "--format", "flamegraph", "--output", str(out)],
