@@ -83,9 +83,12 @@ def test_page_loads_live_with_every_chart_and_no_console_errors(dashboard: Dashb
         "#reference-form select[name=profile] option", "os => os.map(o => o.value)"
     )
     assert {"circle", "figure_eight", "sinusoid", "square_steps"} <= set(profiles)
-    # no recordings with --no-record: a message, no download links
+    # no recordings with --no-record: the card says recording is off, no download links
     dashboard.wait_for("() => document.querySelector('#recording-select').disabled")
-    assert "Nothing recorded yet" in dashboard.text("#recording-info")
+    dashboard.wait_for(
+        "() => document.querySelector('#recording-info').textContent"
+        ".includes('Recording is off (service.record = false)')"
+    )
     assert page.locator("#dl-csv").is_hidden()
     # the e-stop stays on screen (fixed, on top) when the page scrolls
     page.set_viewport_size({"width": 1280, "height": 700})
