@@ -30,7 +30,7 @@ T = 0.003
 def _controllers() -> list[tuple[Any, str, object]]:
     return [
         (InverseOptimalController(GEOMETRY, T, None), "inverse_optimal",  # type: ignore[arg-type]
-         InverseOptimalGains(P_v=7.0)),
+         InverseOptimalGains()),
         (SuperTwistingController(GEOMETRY, T), "super_twisting", SuperTwistingGains(k1=3.0)),
         (PiSpeedController(GEOMETRY, T), "pi_speed", PiSpeedGains(kp=3.0)),
     ]  # fmt: skip

@@ -667,7 +667,7 @@ def test_a_reset_window_forgets_every_seq_including_the_one_before_the_next() ->
     for seq in (20, 9, 10):
         assert w.accept(seq)
     w.reset()
-    assert w.newest is None
+    assert [w.newest] == [None]
     assert w.accept(10) and w.newest == 10
     assert w.accept(9)  # nothing is marked seen after a reset but the seq accepted
     assert not w.accept(9) and not w.accept(10)
