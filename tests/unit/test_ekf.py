@@ -207,3 +207,9 @@ def test_ekf_needs_one_params_per_neuron_when_given_a_list() -> None:
         mask, [EkfParams(r=1.0), EkfParams(r=2.0), EkfParams(r=3.0)], np.random.default_rng(0)
     )
     assert ekf.R.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_an_initial_covariance_equal_to_its_bound_is_accepted_and_above_it_refused() -> None:
+    assert EkfParams(p0=1e4, p_max=1e4).p0 == 1e4  # "p0 <= p_max": the edge is allowed
+    with pytest.raises(ValueError, match=r"^ekf\.p0: must be <= p_max = 9999, got 10000"):
+        EkfParams(p0=1e4, p_max=9999.0)
