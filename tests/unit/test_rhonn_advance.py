@@ -4,7 +4,10 @@ at the mean of each period's start and end sprocket speeds for the pose (eq. 25-
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 
 from hd2ctl.identification.ekf import EkfParams
 from hd2ctl.identification.rhonn import RhonnIdentifier, default_structure
@@ -50,3 +53,20 @@ def test_advance_is_the_model_stepped_per_period_and_the_pose_at_the_mean_speeds
     np.testing.assert_allclose(one, _by_hand(ident, x, volts[:1]), rtol=1e-12, atol=1e-12)
     assert x.tolist() == [0.2, 0.1, -0.4, 6.0, 3.0, 1.2, -0.5]  # its input untouched
     np.testing.assert_array_equal(ident.weights, w_before)  # no training
+
+
+def test_the_sigmoid_is_eq_6_with_beta_1_unless_given() -> None:
+    from hd2ctl.identification.rhonn import sigmoid
+
+    for x in (-3.0, -0.5, 0.0, 0.5, 2.0):
+        assert float(sigmoid(x)) == pytest.approx(1.0 / (1.0 + math.exp(-x)), rel=1e-15)
+        assert float(sigmoid(x, 2.0)) == pytest.approx(1.0 / (1.0 + math.exp(-2.0 * x)), rel=1e-15)
+
+
+def test_the_described_structure_says_which_input_weights_are_learned_and_in_what() -> None:
+    text = default_structure(GEOMETRY, T, input_gains=(0.25, 1.5)).describe().splitlines()
+    assert text[3].endswith("fixed: 1 v1 + 0.05 i1 (learned in [0.25, 1.5] of it)")
+    assert text[5].endswith("fixed: 1 u1 (learned in [0.25, 1.5] of it)")
+    assert "learned" not in "".join(text[:3])  # the pose's couplings are fixed
+    fixed = default_structure(GEOMETRY, T).describe()
+    assert "learned" not in fixed
