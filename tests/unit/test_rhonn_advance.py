@@ -1,6 +1,8 @@
 """RhonnIdentifier.advance (the delay compensation's roll-forward, one compiled call) is the
 identified model stepped once per period for the speeds and currents, and the geometry's arc
-at the mean of each period's start and end sprocket speeds for the pose (eq. 25-27)."""
+at the mean of each period's start and end sprocket speeds for the pose (eq. 25-27); the
+sigmoid is eq. 6; describe() names the learned input weights (the mutation campaign,
+docs/testing.md §5, found these unpinned)."""
 
 from __future__ import annotations
 
