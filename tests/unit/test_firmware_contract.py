@@ -516,3 +516,23 @@ def test_a_hello_from_a_robot_that_has_seen_no_command_counts_nothing_missed() -
     assert fw.status().commands_missed == 0
     fw.receive(_cmd(43), 20)
     assert fw.status().commands_missed == 1
+
+
+def test_a_signed_robot_refuses_a_command_older_than_its_64_seq_replay_window() -> None:
+    signed = _fw(key=KEY)
+    plain = _fw()
+    for fw, key in ((signed, KEY), (plain, None)):
+        for seq in (200, 100):  # 100 is unseen, 100 behind: outside 64, inside 1024
+            packet = make_command(seq, 1.0, 1.0, timestamp_us=0, session=fw.session)
+            last = fw.receive(encode(packet, key=key), seq)
+        if fw is signed:
+            assert last == Reception(False, DropReason.REPLAYED, PacketType.COMMAND)
+        else:  # unsigned: only the 1024-seq gap window, a late command fills its gap
+            assert last == Reception(True, None, PacketType.COMMAND)
+            assert fw.status().commands_late == 1
+
+
+def test_a_tripped_interval_reports_the_motors_disabled_not_unknown() -> None:
+    fw = _fw()
+    _close(fw)
+    assert fw.status().motors_enabled is False and fw.status().watchdog_tripped is True
