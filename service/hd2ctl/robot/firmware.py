@@ -73,6 +73,12 @@ PERIOD_RANGE_US: Final = (500, 100_000)  # what a HELLO may set, µs
 WATCHDOG_RANGE_US: Final = (10_000, 10_000_000)
 _SEQ_WINDOW: Final = 1024  # how far back a reordered command still fills its gap
 _U32: Final = 0xFFFFFFFF
+# the command flags as ints: a bit test on an IntFlag is Python code (enum's __and__), and
+# every command of a run is tested three or four times
+_ESTOP: Final = int(CommandFlags.ESTOP)
+_ENABLE: Final = int(CommandFlags.ENABLE)
+_CLEAR_ESTOP: Final = int(CommandFlags.CLEAR_ESTOP)
+_RESET_ODOMETRY: Final = int(CommandFlags.RESET_ODOMETRY)
 
 
 @dataclass(frozen=True, slots=True)
@@ -397,7 +403,8 @@ class Firmware:
         if not (math.isfinite(cmd.u1) and math.isfinite(cmd.u2)):  # the codec already refuses
             self._rejected[str(DropReason.NON_FINITE)] += 1
             return Reception(False, DropReason.NON_FINITE, PacketType.COMMAND)
-        if cmd.flags & CommandFlags.ESTOP:  # a valid stop is obeyed even if old or repeated
+        flags = int(cmd.flags)
+        if flags & _ESTOP:  # a valid stop is obeyed even if old or repeated
             self._stop_now(now_us)
         if self._key is not None and packet.header.session != self._session:
             # signed, but for another boot of this robot: a recorded command replayed
@@ -417,11 +424,9 @@ class Firmware:
                 self._missed += ((seq - before) & _U32) - 1
             self._newest = _Newest(seq, cmd.u1, cmd.u2, cmd.flags)
             self._last_fresh_us = now_us
-            if cmd.flags & CommandFlags.CLEAR_ESTOP and not cmd.flags & (
-                CommandFlags.ESTOP | CommandFlags.ENABLE
-            ):
+            if flags & _CLEAR_ESTOP and not flags & (_ESTOP | _ENABLE):
                 self._estop = False
-            if cmd.flags & CommandFlags.RESET_ODOMETRY:
+            if flags & _RESET_ODOMETRY:
                 self._reset_odometry = True
         else:
             self._late += 1
@@ -612,7 +617,7 @@ class Firmware:
             flags |= StatusFlags.WATCHDOG_TRIPPED
         elif cmd is not None and not self._estop:
             seq = cmd.seq
-            if cmd.flags & CommandFlags.ENABLE:
+            if int(cmd.flags) & _ENABLE:
                 on = True
                 flags |= StatusFlags.MOTORS_ENABLED
                 u1, sat1 = pwm_voltage(cmd.u1, self._battery, self.config.pwm_bits)

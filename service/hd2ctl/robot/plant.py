@@ -314,18 +314,28 @@ class TrackedRobotPlant:
 
     def saturate(self, u: npt.ArrayLike) -> FloatArray:
         """The voltages the motors would see: clipped to +-u_max, non-finite as 0 V."""
-        arr = np.asarray(u, dtype=np.float64).reshape(N_INPUTS)
-        arr = np.where(np.isfinite(arr), arr, 0.0)
+        return np.array(self._saturated(u))
+
+    def _saturated(self, u: npt.ArrayLike) -> tuple[float, float]:
+        """:meth:`saturate` on the two voltages as floats (no array calls: the plant steps
+        every tick; the same values as ``clip(where(isfinite(u), u, 0), -u_max, u_max)``)."""
+        u1, u2 = np.asarray(u, dtype=np.float64).reshape(N_INPUTS).tolist()
+        if not math.isfinite(u1):
+            u1 = 0.0
+        if not math.isfinite(u2):
+            u2 = 0.0
         if self._saturate:
-            arr = np.clip(arr, -self._params.u_max, self._params.u_max)
-        return arr
+            m = self._params.u_max
+            u1 = min(max(u1, -m), m)
+            u2 = min(max(u2, -m), m)
+        return u1, u2
 
     def step(self, u: npt.ArrayLike, dt: float) -> FloatArray:
         """Hold ``u`` for ``dt`` seconds and return the state at the end, shape (7,)."""
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be positive, got {dt}")
-        ua = self.saturate(u)
-        self._u_applied = (float(ua[0]), float(ua[1]))
+        ua = self._saturated(u)
+        self._u_applied = ua
         n = max(1, math.ceil(dt / self._h - 1e-9))
         h = dt / n
         if self._change is not None and self._t + dt > self._change.at_s - 1e-12:
@@ -338,8 +348,6 @@ class TrackedRobotPlant:
         self._advance(n, h, ua)
         return self._s.copy()
 
-    def _advance(self, n: int, h: float, ua: FloatArray) -> None:
+    def _advance(self, n: int, h: float, ua: tuple[float, float]) -> None:
         if n > 0:
-            self._t = _integrate(
-                self._s, self._t, n, h, float(ua[0]), float(ua[1]), self._dist, self._coef
-            )
+            self._t = _integrate(self._s, self._t, n, h, ua[0], ua[1], self._dist, self._coef)
