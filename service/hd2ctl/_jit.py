@@ -26,7 +26,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def kernel(fn: F) -> F:
-    """Compile ``fn`` in nopython mode, cached, releasing the GIL (with ``NUMBA_DISABLE_JIT``:
+    """Compile ``fn`` in nopython mode, cached, releasing the GIL, with numpy's division
+    semantics (with ``NUMBA_DISABLE_JIT``:
     ``fn`` itself, run without numpy's floating-point warnings)."""
     if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]
 
@@ -36,5 +37,9 @@ def kernel(fn: F) -> F:
                 return fn(*args)
 
         return plain  # type: ignore[return-value]
-    compiled: F = numba.njit(cache=True, nogil=True)(fn)  # type: ignore[assignment]
+    # error_model="numpy": a division by zero gives inf or nan, as numpy's arithmetic does
+    # (and as the kernel's plain-Python run does, on numpy scalars), never a
+    # ZeroDivisionError: the tick's finiteness checks then fault it (a raise in the control
+    # thread would stop the service instead: schemathesis found that with gains edits)
+    compiled: F = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[assignment]
     return compiled

@@ -275,7 +275,8 @@ def test_the_link_is_signed_with_the_key_and_the_key_is_never_logged_returned_or
     }
     log = secure.log.read_text()
     found |= {f"{what} in the log": True for what, rx in secrets.items() if rx.search(log)}
-    # the command lines of serve, its control process and the embedded emulator
+    # the command lines of serve, its control process, the embedded emulator and the
+    # resource tracker that multiprocessing starts for the telemetry ring's shared memory
     pids = [secure.proc.pid, *_children(secure.proc.pid)]
     cmdlines = {pid: Path(f"/proc/{pid}/cmdline").read_bytes().decode("latin-1") for pid in pids}
     found |= {
@@ -285,9 +286,15 @@ def test_the_link_is_signed_with_the_key_and_the_key_is_never_logged_returned_or
         if rx.search(text)
     }
     case["searched"] = {"responses": len(bodies), "log_bytes": len(log), "processes": len(pids)}
-    case.check(
-        "three_processes", len(pids) == 3, [c.replace("\0", " ")[:80] for c in cmdlines.values()]
-    )
+    roles = sorted(
+        "tracker" if "multiprocessing.resource_tracker" in c
+        else "control" if "hd2ctl.runtime.worker" in c
+        else "emulator" if "hd2ctl.cli emulate" in c.replace("\0", " ")
+        else "serve" if pid == secure.proc.pid
+        else c.replace("\0", " ")[:80]
+        for pid, c in cmdlines.items()
+    )  # fmt: skip
+    case.check("the_four_processes", roles == ["control", "emulator", "serve", "tracker"], roles)
     case.check("secrets_nowhere", not found, sorted(found))
     case["secrets_found"] = sorted(found)
     case["did"] = (

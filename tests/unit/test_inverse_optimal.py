@@ -277,3 +277,16 @@ def test_inverse_optimal_controller_command_is_finite_and_bounded(
     )
     cmd = c.update(Measurement(0.0, xv), Reference(0.0, 0.0, 0.0, 0.4, 0.3))
     assert np.isfinite(cmd.u).all() and np.abs(cmd.u).max() <= 24.0
+
+
+def test_a_singular_law_gives_non_finite_voltages_instead_of_raising() -> None:
+    """A = R + 1/2 g^T P g singular (here g = 0 and R = 0: det = 0): the compiled law answers
+    inf or nan, as numpy's arithmetic does, for the tick's finiteness check to fault; a
+    ZeroDivisionError would stop the control thread (schemathesis found one through PUT
+    /api/gains once the law was compiled with numba's default error model)."""
+    from hd2ctl.control import laws
+
+    g = np.zeros((7, 12))
+    zero = np.zeros((2, 2))
+    w = laws.inverse_optimal_law_k(1.0, -1.0, g, 3, 0, 0.0, 0.0, np.eye(2), zero)
+    assert not all(math.isfinite(c) for c in w)
