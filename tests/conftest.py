@@ -1,4 +1,5 @@
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +10,7 @@ import time
 import pytest
 
 from retries import RETRIES
-from support import install_as_deploy_doc_says
+from support import install_as_deploy_doc_says, tmpfs
 
 
 def pytest_terminal_summary(terminalreporter: Any) -> None:
@@ -38,3 +39,11 @@ def installed_hd2ctl(tmp_path_factory: pytest.TempPathFactory) -> Path:
     script = install_as_deploy_doc_says(tmp_path_factory.mktemp("installed"))
     print(f"\nwheel built and installed as docs/deploy.md says in {time.monotonic() - t0:.0f} s")
     return script
+
+
+@pytest.fixture
+def tiny_tmpfs(tmp_path: Path) -> Iterator[Path]:
+    """A 600 KB tmpfs (the size issue 14's report used) for a record directory, unmounted
+    after the test."""
+    with tmpfs(tmp_path / "tiny") as mnt:
+        yield mnt

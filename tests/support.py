@@ -33,6 +33,24 @@ def missing(what: str, install: str) -> NoReturn:
     pytest.skip(message)
 
 
+@contextmanager
+def tmpfs(path: Path, size: str = "600k") -> Iterator[Path]:
+    """A tmpfs of ``size`` mounted at the new directory ``path`` (root only: a missing tool
+    otherwise), unmounted when the block ends."""
+    path.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    if done.returncode != 0:
+        missing("mounting a tmpfs (root)", f"run as root: {done.stderr.strip()}")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -6,17 +6,14 @@ tests/integration/test_recording_failure_service.py)."""
 
 from __future__ import annotations
 
-import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
-import pytest
 from browser_helpers import TOKEN, reset_robot, run_robot
 
-from support import Service, missing, service
+from support import Service, service
 
 HEADERS = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -63,32 +60,15 @@ def test_the_recordings_card_follows_a_run_without_refresh(
     dash.assert_clean()
 
 
-@pytest.fixture
-def tiny_record_dir(tmp_path: Path) -> Iterator[Path]:
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)],
-        capture_output=True,
-        text=True,
-    )
-    if done.returncode != 0:
-        missing("mounting a tmpfs (root)", f"run as root: {done.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
-
-
 def test_the_card_warns_when_a_run_is_not_recorded(
-    open_page: Any, tmp_path: Path, tiny_record_dir: Path, installed_hd2ctl: Path
+    open_page: Any, tmp_path: Path, tiny_tmpfs: Path, installed_hd2ctl: Path
 ) -> None:
     with service(
         tmp_path,
         "--period",
         "0.01",
         "--record-dir",
-        str(tiny_record_dir),
+        str(tiny_tmpfs),
         "--log-level",
         "warning",
         env={"HD2CTL_ROBOT_WATCHDOG": "0.5"},

@@ -6,35 +6,16 @@ must tick on; a run with too little free space is refused the same loud way."""
 from __future__ import annotations
 
 import re
-import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from hd2ctl.recordings.reader import read_ticks
-from support import emulator, missing, service, start_running
+from support import emulator, service, start_running
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def tiny_tmpfs(tmp_path: Path) -> Iterator[Path]:
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)],
-        capture_output=True,
-        text=True,
-    )
-    if done.returncode != 0:
-        missing("mounting a tmpfs (root)", f"run as root: {done.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def _metric(text: str, name: str) -> float:

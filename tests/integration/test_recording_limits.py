@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import logging
 import statistics
-import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +18,6 @@ from hd2ctl.messages import RecordingNotice
 from hd2ctl.recordings.listing import list_recordings
 from hd2ctl.recordings.reader import read_config, read_ticks
 from hd2ctl.recordings.writer import Limits, Recorder, RecorderError
-from support import missing
 
 T0 = 1_797_000_000_000_000_000
 PERIOD_NS = 3_000_000
@@ -37,24 +34,6 @@ def frame(i: int) -> dict[str, Any]:
         "u": [1.25 + t, -1.5 + t],
         "w": [0.123456789 * k * t for k in range(10)],
     }
-
-
-@pytest.fixture
-def tiny_tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 600 KB tmpfs (the size the issue's report used), unmounted after the test."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)],
-        capture_output=True,
-        text=True,
-    )
-    if done.returncode != 0:
-        missing("mounting a tmpfs (root)", f"run as root: {done.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 class Notices:
