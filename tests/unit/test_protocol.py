@@ -725,6 +725,8 @@ def test_signing_changes_only_the_signed_bit_of_the_header_flags() -> None:
     plain = decode(encode(packet)).header.flags
     signed = decode(encode(packet, key=KEY), key=KEY).header.flags
     assert signed == plain | HeaderFlags.SIGNED and not plain & HeaderFlags.SIGNED
+
+
 @pytest.mark.parametrize("key", [None, KEY])
 def test_the_in_place_command_encoder_gives_the_bytes_of_encode_and_reuses_its_buffer(
     key: bytes | None,
