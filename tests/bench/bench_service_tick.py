@@ -26,28 +26,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench_service import machine  # the machine line, as bench_service.py prints it
+
 from hd2ctl.config import ServiceConfig
 from hd2ctl.link.monitor import LinkState
 from hd2ctl.messages import RunAction, SetReference
 from sim import SimulatedService
-
-
-def _machine() -> str:
-    model = next(
-        (
-            ln.split(":", 1)[1].strip()
-            for ln in Path("/proc/cpuinfo").read_text().splitlines()
-            if ln.startswith("model name")
-        ),
-        platform.processor(),
-    )
-    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def _running(period: float, controller: str) -> SimulatedService:
@@ -110,7 +99,7 @@ def main() -> None:
     ap.add_argument("--profile", type=Path)
     args = ap.parse_args()
     n = min(args.ticks, 4096)
-    print(f"machine: {_machine()}; load average: {os.getloadavg()}")
+    print(f"machine: {machine()}; load average: {os.getloadavg()}")
     print(f"controller {args.controller}, T = {args.period * 1e3:g} ms, {n} ticks per case")
     sim = _running(args.period, args.controller)
     ms = args.period * 1e3
