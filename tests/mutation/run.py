@@ -17,10 +17,10 @@ failure. Hypothesis runs derandomized, 10 examples (the "mutation" profile, test
 mutmut (3.x) wants the code under ``src/``: the campaign runs in a scratch copy of the work
 tree (tracked and untracked-but-not-ignored files) with ``service/`` moved to ``src/``, so
 nothing in the work tree is touched. Decorated functions are not mutated by mutmut (its
-trampoline would replace the decorated object): that leaves out the two numba kernels
-(identification/ekf.py ``ekf_update``, rhonn.py ``_evaluate``) and the properties; the
-kernels are pinned by hand-computed unit tests instead (tests/unit/test_ekf.py,
-test_rhonn.py) and listed in docs/testing.md.
+trampoline would replace the decorated object): that leaves out the properties. The numba
+kernels are plain ``*_py`` functions compiled by assignment (``f = kernel(f_py)``), which
+mutmut does mutate; numba cannot compile mutmut's trampoline, so the campaign runs with
+``NUMBA_DISABLE_JIT=1`` (the kernels as plain Python, the same code).
 
 The score is killed / (mutants - the ones tests/mutation/equivalent.txt explains as
 equivalent); a mutant no test reaches counts as surviving. Prints the score per module, every
@@ -262,7 +262,14 @@ def main(argv: list[str] | None = None) -> int:
         return report(works)
     # one numba cache for every campaign: the kernels are compiled once, by the first stats
     # run, and every later process (and every forked mutant) loads them from it
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(base / "numba-cache")}
+    # NUMBA_DISABLE_JIT=1: the kernels are plain functions compiled by assignment
+    # (``f = kernel(f_py)``), so mutmut mutates them, and numba cannot compile mutmut's
+    # trampoline (docs/testing.md): the campaign runs them as the plain Python they are
+    env = {
+        **os.environ,
+        "NUMBA_CACHE_DIR": str(base / "numba-cache"),
+        "NUMBA_DISABLE_JIT": "1",
+    }
     t0 = time.monotonic()
     codes = []
     timing = []
